@@ -1,0 +1,15 @@
+"""Networks: distributions, policy/critic builders, skill discriminators."""
+from edl_torchrl.modules.actors import ConcatMLP, RunningNormalizer, make_beta_actor, make_value_critic
+from edl_torchrl.modules.discriminators import GaussianSkillModel, SkillDiscriminator
+from edl_torchrl.modules.distributions import BetaConcentrations, ScaledBeta
+
+__all__ = [
+    "BetaConcentrations",
+    "ConcatMLP",
+    "GaussianSkillModel",
+    "RunningNormalizer",
+    "ScaledBeta",
+    "SkillDiscriminator",
+    "make_beta_actor",
+    "make_value_critic",
+]

@@ -1,0 +1,4 @@
+"""LossModules TorchRL lacks (skill-model losses, ...)."""
+from edl_torchrl.objectives.mi import DiscriminatorLoss, SkillModelLoss
+
+__all__ = ["DiscriminatorLoss", "SkillModelLoss"]

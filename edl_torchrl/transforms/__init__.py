@@ -1,0 +1,5 @@
+"""Env transforms that know skills and rewards."""
+from edl_torchrl.transforms.intrinsic_reward import IntrinsicReward
+from edl_torchrl.transforms.skill_prior import SkillPrior
+
+__all__ = ["IntrinsicReward", "SkillPrior"]
