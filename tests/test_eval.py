@@ -1,0 +1,129 @@
+"""Tests of edl_torchrl.eval: metrics on hand-made data, plots, and skill rollouts."""
+import math
+
+import pytest
+import torch
+
+from edl_torchrl.envs.maze import get_maze
+from edl_torchrl.eval.metrics import (
+    cell_coverage,
+    final_state_spread,
+    max_state_entropy,
+    mutual_information_estimate,
+    skills_outside,
+    state_entropy,
+    visited_cells,
+)
+from edl_torchrl.eval.plots import (
+    plot_centroids,
+    plot_curves,
+    plot_partition,
+    plot_reward_landscapes,
+    plot_skill_panels,
+    plot_skills,
+    plot_states,
+    save_figure,
+    skill_colors,
+)
+
+
+@pytest.fixture(scope="module")
+def square():
+    return get_maze("square")
+
+
+# ---------------------------------------------------------------------------------------------- metrics
+def test_cell_coverage_exact_fractions(square):
+    cells = square.cells  # 17 cells
+    assert cell_coverage(cells, square) == 1.0
+    # 3 distinct cells entered (one twice, with an off-centre point), plus points outside the free space
+    positions = torch.stack([cells[0], cells[0] + 0.3, cells[5], cells[16] - 0.4]).view(2, 1, 2, 2)
+    outside = torch.tensor([[[[1.0, 0.0], [50.0, 50.0]]]])  # (1, 0) is a wall block of the square maze
+    assert square.cell_index(outside.view(-1, 2)).tolist() == [-1, -1]
+    assert cell_coverage(torch.cat([positions, outside.expand(1, 1, 2, 2)], dim=0), square) == pytest.approx(3 / 17)
+    counts = visited_cells(positions, square)
+    assert counts.shape == (17,) and counts[0] == 2 and counts.sum() == 4
+    assert cell_coverage(outside, square) == 0.0
+    with pytest.raises(ValueError, match=r"\[\.\.\., 2\]"):
+        cell_coverage(torch.zeros(4, 3), square)
+
+
+def test_final_state_spread_and_skills_outside():
+    positions = torch.zeros(2, 4, 3, 2)
+    # skill 0: all four rollouts end at (1, 1) -> spread 0; skill 1: ends at (+-1, 0), (0, +-1) -> spread 1
+    positions[0, :, -1] = 1.0
+    positions[1, :, -1] = torch.tensor([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+    assert torch.allclose(final_state_spread(positions), torch.tensor([0.0, 1.0]))
+    inside_unit_square = lambda s: (s.abs() < 0.5).all(dim=-1)
+    assert skills_outside(positions, inside_unit_square).tolist() == [True, True]
+    positions[1, :3, -1] = 0.0  # three of four rollouts of skill 1 end inside
+    assert skills_outside(positions, inside_unit_square).tolist() == [True, False]
+    with pytest.raises(ValueError, match="K, R, T"):
+        final_state_spread(torch.zeros(4, 3, 2))
+
+
+def test_mutual_information_estimate_separated_and_identical():
+    num_skills, per_skill = 8, 500
+    gen = torch.Generator().manual_seed(0)
+    skill_ids = torch.arange(num_skills).repeat_interleave(per_skill)
+    separated = torch.stack([skill_ids * 2.0, -skill_ids * 1.0], dim=-1) + 0.3 * torch.rand(len(skill_ids), 2, generator=gen)
+    result = mutual_information_estimate(separated, skill_ids, num_skills, seed=0)
+    assert result["log_k"] == pytest.approx(math.log(num_skills))
+    assert result["mi"] > 0.95 * math.log(num_skills) and result["accuracy"] > 0.99
+    identical = torch.rand(len(skill_ids), 2, generator=gen) * 4
+    result = mutual_information_estimate(identical, skill_ids, num_skills, seed=0)
+    assert result["mi"] < 0.05 * math.log(num_skills) and result["accuracy"] < 0.25
+    again = mutual_information_estimate(identical, skill_ids, num_skills, seed=0)
+    assert again == result  # deterministic given the seed
+    with pytest.raises(ValueError, match="skill_ids"):
+        mutual_information_estimate(identical, skill_ids[:-1], num_skills)
+    with pytest.raises(ValueError, match="range"):
+        mutual_information_estimate(identical, skill_ids, num_skills - 1)
+
+
+def test_state_entropy_uniform_is_near_max(square):
+    gen = torch.Generator().manual_seed(0)
+    uniform = square.sample_uniform(100_000, generator=gen)
+    top = max_state_entropy(square, bins_per_cell=4)
+    assert top == pytest.approx(math.log(17 * 16))
+    assert state_entropy(uniform, square, bins_per_cell=4) == pytest.approx(top, abs=0.01)
+    # all states in one cell's one bin -> 0; spread over 2 cells' full area -> log(2 * 16)
+    assert state_entropy(square.cells[:1].expand(100, 2), square) == pytest.approx(0.0)
+    two_cells = torch.cat([uniform[square.cell_index(uniform) == 0], uniform[square.cell_index(uniform) == 3]])
+    assert state_entropy(two_cells, square) == pytest.approx(math.log(32), abs=0.02)
+
+
+# ------------------------------------------------------------------------------------------------ plots
+def test_skill_colors_follow_the_paper():
+    assert skill_colors(10).shape == (10, 4) and skill_colors(20).shape == (20, 4)
+    assert skill_colors(30).shape == (30, 4)
+    assert not (skill_colors(12)[:10] == skill_colors(10)).all()  # tab20 beyond 10 skills
+
+
+def test_plots_write_files(tmp_path, square):
+    gen = torch.Generator().manual_seed(0)
+    positions = square.cells[torch.randint(17, (3, 4, 6), generator=gen)]
+    positions[:, :, 0] = torch.tensor([0.0, -0.5])
+    ax = plot_skills(square, positions)
+    assert ax.get_xlim() == (-0.5, 4.5) and ax.get_ylim() == (-4.5, 0.5)
+    assert len(ax.collections[-1].get_segments()) == 12  # one line per rollout
+    assert ax.lines[-1].get_markersize() == 8  # the shared start as a black dot
+    files = [save_figure(ax.figure, tmp_path / "skills.png")]
+    files.append(save_figure(plot_skill_panels(square, {"a": positions, "b": positions}), tmp_path / "panels.png"))
+    files.append(save_figure(plot_states(square, positions), tmp_path / "states.png"))
+    centroids = square.cells[:5]
+    reward = lambda s, k: -((s - centroids[k]) ** 2).sum(-1)
+    fig = plot_reward_landscapes(square, reward, 5, positions=positions.repeat(2, 1, 1, 1), mark_max=True)
+    files.append(save_figure(fig, tmp_path / "landscape.png"))
+    files.append(save_figure(plot_curves({"ret": [1.0, None, 3.0], "env_steps": [10, 20, 30]}, x_key="env_steps"),
+                             tmp_path / "curves.png"))
+    files.append(save_figure(plot_centroids(square, centroids), tmp_path / "centroids.png"))
+    assign = lambda s: torch.cdist(s, centroids).argmin(-1)
+    files.append(save_figure(plot_partition(square, assign, 5, num_states=2000, generator=gen, centroids=centroids),
+                             tmp_path / "partition.png"))
+    for path in files:
+        assert path.stat().st_size > 1000
+    with pytest.raises(KeyError, match="available"):
+        plot_curves({"ret": [1.0]}, keys=["loss"])
+    with pytest.raises(ValueError, match="one row per skill"):
+        plot_skills(square, positions, colors=skill_colors(2))
