@@ -127,3 +127,93 @@ def test_plots_write_files(tmp_path, square):
         plot_curves({"ret": [1.0]}, keys=["loss"])
     with pytest.raises(ValueError, match="one row per skill"):
         plot_skills(square, positions, colors=skill_colors(2))
+
+
+# --------------------------------------------------------------------------------------------- rollouts
+from tensordict.nn import TensorDictModule  # noqa: E402
+from torch import nn  # noqa: E402
+from torchrl.envs import Compose, RewardSum, StepCounter, TransformedEnv  # noqa: E402
+
+from edl_torchrl.envs import PointMazeEnv  # noqa: E402
+from edl_torchrl.eval.rollouts import SkillRollouts, rollout_skills  # noqa: E402
+from edl_torchrl.transforms import SkillPrior  # noqa: E402
+
+# skill k moves by DIRECTIONS[k] every step (one-hot skill @ DIRECTIONS)
+DIRECTIONS = torch.tensor([[0.05, 0.0], [-0.05, 0.0], [0.0, 0.05], [0.0, -0.05]])
+
+
+class _FixedActions(nn.Module):
+    def forward(self, skill):
+        return skill @ DIRECTIONS
+
+
+def _template(num_envs=3, embedding=None):
+    return TransformedEnv(
+        PointMazeEnv("bottleneck", num_envs=num_envs, seed=0),
+        Compose(SkillPrior(4, embedding=embedding, seed=0), StepCounter(), RewardSum()),
+    )
+
+
+def test_rollouts_force_skills_and_fixed_start():
+    policy = TensorDictModule(_FixedActions(), in_keys=["skill"], out_keys=["action"])
+    template = _template()
+    result = rollout_skills(policy, template, rollouts_per_skill=5, start_state=[2.0, 2.0], max_steps=10, seed=0)
+    assert isinstance(result, SkillRollouts)
+    assert result.positions.shape == (4, 5, 11, 2) and result.skill_ids.tolist() == [0, 1, 2, 3]
+    assert (result.data["skill_id"] == torch.arange(4).view(4, 1, 1)).all()
+    assert torch.allclose(result.positions[:, :, 0], torch.tensor([2.0, 2.0]).expand(4, 5, 2))
+    expected_final = torch.tensor([2.0, 2.0]) + 10 * DIRECTIONS
+    assert torch.allclose(result.final_states, expected_final.unsqueeze(1).expand(4, 5, 2), atol=1e-5)
+    assert torch.allclose(result.final_spread(), torch.zeros(4), atol=1e-5)
+    assert result.returns is None
+    # only 1 cell visited: (2, 2) +- 0.5 stays in the cell
+    assert result.coverage(template.base_env.maze) == pytest.approx(1 / 100)
+    # the template env was only read: its batch size and prior are unchanged
+    assert template.batch_size == (3,)
+    summary = result.to_dict(template.base_env.maze, inside=lambda s: (s < 4.5).all(-1))
+    assert summary["cell_coverage"] == pytest.approx(0.01) and summary["skills_outside"] == 0
+
+    subset = rollout_skills(policy, template, rollouts_per_skill=2, skill_ids=[3, 1], start_state="center", max_steps=4)
+    assert subset.skill_ids.tolist() == [3, 1]
+    assert torch.allclose(subset.final_states[:, 0], 4 * DIRECTIONS[[3, 1]], atol=1e-6)  # from the centre (0, 0)
+    # a factory env works the same; episodes shorter than max_steps are reported
+    factory = lambda n: TransformedEnv(PointMazeEnv("bottleneck", num_envs=n, max_steps=3), SkillPrior(4))
+    with pytest.warns(RuntimeWarning, match="ended before max_steps"):
+        short = rollout_skills(policy, factory, skill_ids=[0], rollouts_per_skill=2, start_state=[2.0, 2.0], max_steps=5)
+    assert short.positions.shape == (1, 2, 6, 2)
+    with pytest.raises(ValueError, match="factory"):
+        rollout_skills(policy, factory)
+    with pytest.raises(ValueError, match=r"\[0, 4\)"):
+        rollout_skills(policy, template, skill_ids=[4])
+    with pytest.raises(ValueError, match="exploration"):
+        rollout_skills(policy, template, exploration="greedy")
+
+
+def test_rollouts_blended_skill_vectors_and_returns():
+    policy = TensorDictModule(_FixedActions(), in_keys=["skill"], out_keys=["action"])
+    template = _template()
+    blend = 0.5 * (torch.eye(4)[0] + torch.eye(4)[2])  # half right, half up
+    result = rollout_skills(policy, template, rollouts_per_skill=3, skill_vectors=blend[None], start_state=[2.0, 2.0],
+                            max_steps=8, reward=lambda td: td["next", "observation"][..., :1])
+    assert torch.allclose(result.final_states[0], torch.tensor([2.2, 2.2]).expand(3, 2), atol=1e-5)
+    # return = sum over steps of the next x position: sum_{t=1..8} (2 + 0.025 t)
+    assert torch.allclose(result.returns, torch.full((1, 3), 16 + 0.025 * 36), atol=1e-4)
+    assert torch.allclose(result.skill_vectors, blend[None])
+
+
+def test_rollouts_random_policy_sampled_starts_and_mi(tmp_path):
+    from edl_torchrl.modules.actors import make_beta_actor
+
+    torch.manual_seed(0)
+    actor = make_beta_actor(2, 4)
+    template = _template()
+    a = rollout_skills(actor, template, rollouts_per_skill=6, max_steps=12, seed=3)
+    b = rollout_skills(actor, template, rollouts_per_skill=6, max_steps=12, seed=3)
+    assert torch.equal(a.positions, b.positions)  # same seed, same rollouts
+    starts = a.positions[:, :, 0].reshape(-1, 2)
+    assert (starts.abs() <= 0.5).all() and starts.unique(dim=0).shape[0] == 24  # sampled in the start cell
+    assert a.final_spread().min() > 0  # stochastic actions
+    # an untrained policy's skills are indistinguishable: MI near 0
+    assert a.mutual_information()["mi"] < 0.2 * math.log(4)
+    path = a.save(tmp_path / "rollouts.pt")
+    assert torch.equal(SkillRollouts.load(path).positions, a.positions)

@@ -20,8 +20,12 @@ from .plots import (
     save_figure,
     skill_colors,
 )
+from .rollouts import EXPLORATION_TYPES, SkillRollouts, rollout_skills
 
 __all__ = [
+    "rollout_skills",
+    "SkillRollouts",
+    "EXPLORATION_TYPES",
     "cell_coverage",
     "visited_cells",
     "final_state_spread",
