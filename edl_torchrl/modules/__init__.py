@@ -2,6 +2,7 @@
 from edl_torchrl.modules.actors import ConcatMLP, RunningNormalizer, make_beta_actor, make_value_critic
 from edl_torchrl.modules.discriminators import GaussianSkillModel, SkillDiscriminator
 from edl_torchrl.modules.distributions import BetaConcentrations, ScaledBeta
+from edl_torchrl.modules.vqvae import VQVAE, DatasetNormalizer, VQVAEOutput
 
 __all__ = [
     "BetaConcentrations",
@@ -12,4 +13,7 @@ __all__ = [
     "SkillDiscriminator",
     "make_beta_actor",
     "make_value_critic",
+    "VQVAE",
+    "DatasetNormalizer",
+    "VQVAEOutput",
 ]

@@ -1,4 +1,22 @@
 """Reward modules ``reward(td) -> Tensor[*B, 1]`` on transition tensordicts."""
 from edl_torchrl.rewards.mi import ForwardMIReward, ReverseMIReward, log_prior
+from edl_torchrl.rewards.edl import (
+    EDLDenseReward,
+    EDLGoalReward,
+    EDLLogLikelihoodReward,
+    EDLPosteriorReward,
+    EDLSiblingRivalryReward,
+    make_edl_reward,
+)
 
-__all__ = ["ForwardMIReward", "ReverseMIReward", "log_prior"]
+__all__ = [
+    "ForwardMIReward",
+    "ReverseMIReward",
+    "log_prior",
+    "EDLDenseReward",
+    "EDLGoalReward",
+    "EDLLogLikelihoodReward",
+    "EDLPosteriorReward",
+    "EDLSiblingRivalryReward",
+    "make_edl_reward",
+]

@@ -1,0 +1,380 @@
+"""Discover stage: fit EDL's VQ-VAE on states from any explore source (edl_reference.md §4.4, §7, §8.3).
+
+``discover(states, config)`` fits a :class:`~edl_torchrl.modules.VQVAE` with :class:`~edl_torchrl.objectives.VQVAELoss`
+and returns a :class:`DiscoverArtifact`: the trained model, its loss curve, code usage and dead codes.
+The artifact gives the Learn stage what it needs: the skill centroids (goals), the codebook (what the
+policy sees) and the prior over skills (the codes in use).
+
+``states`` may come from any explorer:
+
+* a ``Tensor [N, state_dim]``;
+* a ``TensorDict`` holding ``("next", "observation")`` (a collected batch or an SMM replay-buffer dump;
+  the reference trains on the buffer's *next* states) or ``"observation"`` (the oracle explorer);
+* a TorchRL ``ReplayBuffer`` (its stored transitions, read as above);
+* a path to a TensorDict memmap (``edl_torchrl.stages.explore.save_states``) or a ``.pt`` tensor file.
+
+With ``run_dir`` the stage is resumable: a checkpoint is written every ``checkpoint_every`` iterations and
+the finished artifact is ``run_dir/vqvae.pt``; calling ``discover`` again with the same ``run_dir``
+returns the finished artifact, or continues from the last checkpoint with an identical result.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from torch import Tensor
+
+from edl_torchrl.modules.vqvae import VQVAE
+from edl_torchrl.objectives.vqvae import VQVAELoss
+
+__all__ = ["DiscoverConfig", "DiscoverArtifact", "discover", "as_states"]
+
+ARTIFACT_NAME = "vqvae.pt"
+CHECKPOINT_NAME = "discover_checkpoint.pt"
+LOSS_CURVE_NAME = "loss.json"
+
+
+@dataclass
+class DiscoverConfig:
+    """VQ-VAE fit settings; defaults are the reference's ``vqvae_oracle.json`` (paper Table 5)."""
+
+    codebook_size: int = 10
+    """K, number of codes = EDL skills (config ``vae_args.codebook_size``)."""
+    code_size: int = 16
+    """D, codebook vector size (``vae_args.code_size``; Table 5)."""
+    hidden_sizes: tuple[int, ...] = (128, 128)
+    """Encoder / decoder hidden widths (``hidden_size`` 128, ``num_layers`` 3 = 2 hidden layers)."""
+    normalize_inputs: bool = True
+    """Standardise states with a dataset normaliser fitted once (``vae_args.normalize_inputs``)."""
+    beta: float = 1.5
+    """Commitment weight (reference config 1.5; the paper's grid is 0.25-1.25, edl_reference §11.11)."""
+    num_iterations: int = 50_000
+    """Adam steps (``train_vqvae.py --dur 50000``)."""
+    batch_size: int = 256
+    """States per step, drawn uniformly *with replacement* (as ``train_vqvae.py``)."""
+    lr: float = 2e-4
+    """Adam learning rate (Table 5)."""
+    adam_eps: float = 1e-8
+    """Adam eps: torch's default, as the VQ-VAE script (the RL code uses 1e-3)."""
+    restart_dead_codes: bool = False
+    """Move unused codes onto random encodings every ``restart_every`` steps. Off: the reference never does."""
+    restart_every: int = 1000
+    """Steps between dead-code checks when ``restart_dead_codes``."""
+    checkpoint_every: int = 10_000
+    """Steps between resume checkpoints (only with a ``run_dir``)."""
+    compile: bool = False
+    """``torch.compile`` the loss (forward + backward). Faster per step, with a compile cost up front."""
+
+
+@dataclass
+class DiscoverArtifact:
+    """A fitted VQ-VAE and what the fit recorded.
+
+    Attributes:
+        vqvae: the model (eval mode; freeze it before using it as a reward model).
+        loss_curve: total loss per iteration.
+        code_usage: number of training states assigned to each code [K].
+        config: the :class:`DiscoverConfig` used.
+        wall_time_s: seconds spent fitting (summed over resumed sessions).
+        seed: the seed of the fit.
+    """
+
+    vqvae: VQVAE
+    loss_curve: list[float]
+    code_usage: list[int]
+    config: DiscoverConfig
+    wall_time_s: float = 0.0
+    seed: int | None = None
+    extras: dict[str, Any] = field(default_factory=dict)
+
+    # -------------------------------------------------------------- derived views
+    @property
+    def num_codes(self) -> int:
+        return self.vqvae.codebook_size
+
+    @property
+    def dead_codes(self) -> list[int]:
+        """Codes no training state is assigned to."""
+        return [k for k, n in enumerate(self.code_usage) if n == 0]
+
+    @property
+    def used_codes(self) -> list[int]:
+        return [k for k, n in enumerate(self.code_usage) if n > 0]
+
+    @property
+    def final_loss(self) -> float:
+        """Mean loss over the last 1% of iterations (at least 1)."""
+        tail = self.loss_curve[-max(1, len(self.loss_curve) // 100):]
+        return float(sum(tail) / len(tail)) if tail else float("nan")
+
+    def centroids(self) -> Tensor:
+        """Skill goals c_k = decode(e_k) [K, state_dim]."""
+        return self.vqvae.centroids()
+
+    def codebook(self) -> Tensor:
+        """Codebook vectors e_k [K, D] (detached copy): the skill vectors the policy is conditioned on."""
+        return self.vqvae.codebook.detach().clone()
+
+    def skill_probs(self, only_used: bool = True) -> Tensor:
+        """Prior p(z) over codes: uniform over the codes in use (``only_used``) or over all K codes."""
+        mask = torch.ones(self.num_codes)
+        if only_used and self.used_codes:
+            mask = torch.tensor([float(n > 0) for n in self.code_usage])
+        return (mask / mask.sum()).to(self.vqvae.codebook.device)
+
+    def skill_prior(self, seed: int | None = None, only_used: bool = True, device: torch.device | str | None = None):
+        """``SkillPrior(K, embedding=codebook, probs=codes in use)``: EDL's skill transform for Learn."""
+        from edl_torchrl.transforms import SkillPrior
+
+        device = device if device is not None else self.vqvae.codebook.device
+        return SkillPrior(
+            self.num_codes, probs=self.skill_probs(only_used).cpu(), embedding=self.codebook().cpu(),
+            seed=seed, device=device,
+        )
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-friendly summary (final loss, usage, dead codes, centroids, time)."""
+        return {
+            "final_loss": self.final_loss,
+            "num_iterations": len(self.loss_curve),
+            "code_usage": list(self.code_usage),
+            "dead_codes": self.dead_codes,
+            "centroids": self.centroids().cpu().tolist(),
+            "wall_time_s": self.wall_time_s,
+            "seed": self.seed,
+        }
+
+    # -------------------------------------------------------------- persistence
+    def save(self, path: str | os.PathLike) -> Path:
+        """One ``torch.save`` file (atomic): model config + state_dict, curve, usage, fit config."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        payload = {
+            "format": "edl_torchrl.discover/1",
+            "model_config": self.vqvae.config(),
+            "state_dict": {k: v.detach().cpu() for k, v in self.vqvae.state_dict().items()},
+            "loss_curve": torch.tensor(self.loss_curve, dtype=torch.float32),
+            "code_usage": list(self.code_usage),
+            "config": dataclasses.asdict(self.config),
+            "wall_time_s": float(self.wall_time_s),
+            "seed": self.seed,
+            "extras": dict(self.extras),
+        }
+        tmp = path.with_name(f".{path.name}.tmp")
+        torch.save(payload, tmp)
+        os.replace(tmp, path)
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, device: torch.device | str = "cpu") -> "DiscoverArtifact":
+        path = Path(path)
+        if path.is_dir():
+            path = path / ARTIFACT_NAME
+        if not path.exists():
+            raise FileNotFoundError(f"no discover artifact at {path}")
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+        if payload.get("format") != "edl_torchrl.discover/1":
+            raise ValueError(f"{path} is not a discover artifact (written by DiscoverArtifact.save)")
+        vqvae = VQVAE(**payload["model_config"], device=device)
+        vqvae.load_state_dict(payload["state_dict"])
+        vqvae.eval().requires_grad_(False)
+        config = payload["config"]
+        config["hidden_sizes"] = tuple(config["hidden_sizes"])
+        return cls(
+            vqvae=vqvae,
+            loss_curve=payload["loss_curve"].tolist(),
+            code_usage=list(payload["code_usage"]),
+            config=DiscoverConfig(**config),
+            wall_time_s=payload["wall_time_s"],
+            seed=payload["seed"],
+            extras=payload.get("extras", {}),
+        )
+
+
+def as_states(source: Any, state_dim: int | None = None) -> Tensor:
+    """Turn any explore output into a float Tensor [N, state_dim] (see the module docstring)."""
+    from torchrl.data import ReplayBuffer
+
+    if isinstance(source, (str, os.PathLike)):
+        path = Path(source)
+        if not path.exists():
+            raise FileNotFoundError(f"no states at {path}")
+        if path.is_dir():
+            from tensordict import TensorDict
+
+            source = TensorDict.load_memmap(path)
+        else:
+            source = torch.load(path, map_location="cpu", weights_only=True)
+    if isinstance(source, ReplayBuffer):
+        if len(source) == 0:
+            raise ValueError("the replay buffer is empty")
+        source = source.storage[: len(source)]
+    if isinstance(source, TensorDictBase):
+        keys = source.keys(include_nested=True)
+        if ("next", "observation") in keys:
+            source = source.get(("next", "observation"))
+        elif "observation" in keys:
+            source = source.get("observation")
+        else:
+            raise ValueError(
+                "a TensorDict of states must hold ('next', 'observation') or 'observation'; "
+                f"got keys {sorted(map(str, keys))}"
+            )
+    if not isinstance(source, Tensor):
+        raise TypeError(
+            "states must be a Tensor [N, D], a TensorDict with 'observation' / ('next', 'observation'), a "
+            f"torchrl ReplayBuffer, or a path to a saved TensorDict memmap; got {type(source).__name__}"
+        )
+    states = source.detach().reshape(-1, source.shape[-1]).float()
+    if state_dim is not None and states.shape[-1] != state_dim:
+        raise ValueError(f"expected states with {state_dim} dims, got {states.shape[-1]}")
+    if states.shape[0] < 2:
+        raise ValueError(f"need at least 2 states to fit a VQ-VAE, got {states.shape[0]}")
+    if not torch.isfinite(states).all():
+        raise ValueError("states contain NaN or inf")
+    return states
+
+
+def _save_figures(artifact: DiscoverArtifact, states: Tensor, maze, run_dir: Path, seed: int) -> None:
+    from edl_torchrl.eval.plots import plot_centroids, plot_partition, save_figure
+
+    vqvae = artifact.vqvae
+    centroids = artifact.centroids().cpu()
+    save_figure(plot_centroids(maze, centroids), run_dir / "centroids.png")
+    generator = torch.Generator().manual_seed(seed)
+    save_figure(
+        plot_partition(
+            maze,
+            lambda s: vqvae.assign(s.to(vqvae.codebook.device)).cpu(),
+            vqvae.codebook_size,
+            generator=generator,
+            centroids=centroids,
+        ),
+        run_dir / "partition.png",
+    )
+
+
+def discover(
+    states: Any,
+    config: DiscoverConfig | None = None,
+    run_dir: str | os.PathLike | None = None,
+    device: torch.device | str = "cpu",
+    seed: int = 0,
+    maze=None,
+    progress: bool = True,
+) -> DiscoverArtifact:
+    """Fit a VQ-VAE on ``states`` (any explore output, see :func:`as_states`).
+
+    Args:
+        states: the training states.
+        config: fit settings (default: the reference's).
+        run_dir: folder for ``vqvae.pt``, ``loss.json``, ``summary.json``, figures and the resume checkpoint.
+            An existing finished artifact there is returned as is.
+        device: where to train.
+        seed: seeds the initialisation and the minibatch sampler (a private ``torch.Generator``).
+        maze: when given with ``run_dir``, figures of the centroids and of the code partition are saved.
+        progress: show a progress line.
+    """
+    config = config or DiscoverConfig()
+    if config.num_iterations < 1 or config.batch_size < 1:
+        raise ValueError("num_iterations and batch_size must be >= 1")
+    run_path = Path(run_dir) if run_dir is not None else None
+    if run_path is not None and (run_path / ARTIFACT_NAME).exists():
+        return DiscoverArtifact.load(run_path / ARTIFACT_NAME, device=device)
+
+    data = as_states(states).to(device)
+    generator = torch.Generator(device=data.device).manual_seed(int(seed))
+    vqvae = VQVAE(
+        state_dim=data.shape[-1],
+        codebook_size=config.codebook_size,
+        code_size=config.code_size,
+        hidden_sizes=config.hidden_sizes,
+        normalize_inputs=config.normalize_inputs,
+        device=data.device,
+        generator=generator,
+    ).fit_normalizer(data)
+    loss_module = VQVAELoss(vqvae, beta=config.beta)
+    fused = data.device.type in ("cpu", "cuda")
+    optimizer = torch.optim.Adam(vqvae.parameters(), lr=config.lr, eps=config.adam_eps, fused=fused)
+    losses = torch.empty(config.num_iterations, device=data.device)
+    start, wall_time = 0, 0.0
+
+    checkpoint = run_path / CHECKPOINT_NAME if run_path is not None else None
+    if checkpoint is not None and checkpoint.exists():
+        from edl_torchrl.utils.checkpoint import load_checkpoint
+
+        stored = load_checkpoint(checkpoint, model=vqvae, optimizer=optimizer, generator=generator)
+        start, wall_time = int(stored["iteration"]), float(stored["wall_time_s"])
+        losses[:start] = stored["losses"].to(data.device)
+
+    def total_loss(batch: Tensor) -> Tensor:
+        reconstruction, codebook, commitment, _ = loss_module.loss_terms(batch)
+        return reconstruction + codebook + commitment
+
+    step_loss = torch.compile(total_loss) if config.compile else total_loss
+    bar = None
+    if progress:
+        from edl_torchrl.utils.progress import Progress
+
+        bar = Progress(config.num_iterations, unit="it", desc="discover", initial=start)
+    num_states = data.shape[0]
+    tic = time.perf_counter()
+    vqvae.train()
+    for it in range(start, config.num_iterations):
+        index = torch.randint(0, num_states, (config.batch_size,), generator=generator, device=data.device)
+        loss = step_loss(data[index])
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        losses[it] = loss.detach()
+        done = it + 1
+        if config.restart_dead_codes and done % config.restart_every == 0:
+            vqvae.restart_dead_codes(data, generator=generator)
+        if bar is not None and done % 100 == 0:
+            bar.update(100, loss=f"{losses[it].item():.3f}")
+        if checkpoint is not None and done % config.checkpoint_every == 0 and done < config.num_iterations:
+            from edl_torchrl.utils.checkpoint import save_checkpoint
+
+            save_checkpoint(
+                checkpoint, global_rng=False, model=vqvae, optimizer=optimizer, generator=generator,
+                iteration=done, wall_time_s=wall_time + time.perf_counter() - tic, losses=losses[:done].cpu(),
+            )
+    wall_time += time.perf_counter() - tic
+    if bar is not None:
+        bar.close()
+    vqvae.eval()
+    vqvae.requires_grad_(False)
+
+    usage = vqvae.code_usage(data).cpu().tolist()
+    artifact = DiscoverArtifact(
+        vqvae=vqvae, loss_curve=losses.cpu().tolist(), code_usage=usage, config=config,
+        wall_time_s=wall_time, seed=int(seed), extras={"num_states": num_states},
+    )
+    if artifact.dead_codes:
+        import warnings
+
+        warnings.warn(
+            f"VQ-VAE finished with dead codes {artifact.dead_codes} (usage {usage}); their skills get no "
+            "probability under DiscoverArtifact.skill_probs(). Set DiscoverConfig.restart_dead_codes=True to "
+            "restart them.",
+            stacklevel=2,
+        )
+    if run_path is not None:
+        from edl_torchrl.utils.run import write_json_atomic
+
+        run_path.mkdir(parents=True, exist_ok=True)
+        write_json_atomic(run_path / LOSS_CURVE_NAME, {"loss": [round(v, 5) for v in artifact.loss_curve]})
+        write_json_atomic(run_path / "summary.json", artifact.summary())
+        if maze is not None:
+            _save_figures(artifact, data, maze, run_path, seed)
+        artifact.save(run_path / ARTIFACT_NAME)
+        if checkpoint.exists():
+            checkpoint.unlink()
+    return artifact
