@@ -102,6 +102,11 @@ def test_logger_writes_csv(tmp_path):
     log_scalars(None, {"x": 1.0}, step=0)  # no-op
     with pytest.raises(ValueError, match="csv"):
         make_logger(run, backend="excel")
+    try:
+        import torch.utils.tensorboard  # noqa: F401
+    except ImportError:
+        with pytest.raises(ImportError, match="backend='csv'"):
+            make_logger(run, backend="tensorboard")
 
 
 def test_seed_everything_reproducible():

@@ -196,9 +196,9 @@ def mutual_information_estimate(
 
 def _histogram_bins(states: Tensor, maze, bins_per_cell: int) -> Tensor:
     """Bin index of each state on a ``bins_per_cell x bins_per_cell`` grid inside each cell (-1 outside)."""
-    points = _as_points(states, "states").float()
+    centres = torch.as_tensor(maze.cells, dtype=torch.float32)
+    points = _as_points(states, "states").to(device=centres.device, dtype=torch.float32)
     cell = maze.cell_index(points)
-    centres = torch.as_tensor(maze.cells, dtype=points.dtype, device=points.device)
     inside = cell >= 0
     offset = points - centres[cell.clamp_min(0)] + 0.5  # in [0, 1] within the cell
     sub = (offset * bins_per_cell).floor().long().clamp(0, bins_per_cell - 1)
