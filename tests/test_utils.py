@@ -1,5 +1,6 @@
 """Tests of edl_torchrl.utils: run directory artifacts, checkpoints, logger, seeding, progress, timers."""
 import dataclasses
+import importlib.util
 import io
 import json
 import os
@@ -102,9 +103,7 @@ def test_logger_writes_csv(tmp_path):
     log_scalars(None, {"x": 1.0}, step=0)  # no-op
     with pytest.raises(ValueError, match="csv"):
         make_logger(run, backend="excel")
-    try:
-        import torch.utils.tensorboard  # noqa: F401
-    except ImportError:
+    if importlib.util.find_spec("tensorboard") is None:
         with pytest.raises(ImportError, match="backend='csv'"):
             make_logger(run, backend="tensorboard")
 
