@@ -217,3 +217,21 @@ def test_rollouts_random_policy_sampled_starts_and_mi(tmp_path):
     assert a.mutual_information()["mi"] < 0.2 * math.log(4)
     path = a.save(tmp_path / "rollouts.pt")
     assert torch.equal(SkillRollouts.load(path).positions, a.positions)
+
+
+def test_rollouts_with_codebook_embedding_and_deterministic_actions():
+    from edl_torchrl.modules.actors import make_beta_actor
+
+    codebook = torch.tensor([[1.0, 0.0, 0.5], [0.0, 1.0, -0.5], [0.3, 0.3, 0.3], [-1.0, 0.0, 0.0]])
+    template = _template(embedding=codebook)
+    torch.manual_seed(0)
+    actor = make_beta_actor(2, 3)
+    result = rollout_skills(actor, template, rollouts_per_skill=4, start_state=[2.0, 2.0], max_steps=6,
+                            exploration="mode", seed=0)
+    assert torch.equal(result.data["skill"][:, :, 0], codebook[:, None].expand(4, 4, 3))
+    assert torch.allclose(result.skill_vectors, codebook)
+    # the Beta mode is deterministic: the R rollouts of a skill coincide (no wall is hit from (2, 2))
+    assert torch.allclose(result.final_spread(), torch.zeros(4), atol=1e-5)
+    assert (result.final_states[:, 0] - result.final_states[0, 0]).abs().sum() > 0  # skills differ
+    with pytest.raises(ValueError, match="D=3"):
+        rollout_skills(actor, template, skill_vectors=torch.zeros(2, 4))
