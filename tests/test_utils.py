@@ -27,13 +27,15 @@ class _Config:
     epochs: int = 50
     lr: float = 3e-4
     device: torch.device = torch.device("cpu")
+    loss_class: type = torch.nn.MSELoss
 
 
 def test_run_dir_config_and_metrics_merge(tmp_path):
     run = RunDir(tmp_path / "a" / "b")
     assert run.path.is_dir() and run / "x.png" == run.path / "x.png"
     run.save_config(_Config())
-    assert run.read_config() == {"maze": "square", "epochs": 50, "lr": 3e-4, "device": "cpu"}
+    assert run.read_config() == {"maze": "square", "epochs": 50, "lr": 3e-4, "device": "cpu",
+                                 "loss_class": "torch.nn.modules.loss.MSELoss"}
     run.update_metrics({"final": {"cell_coverage": 0.5}, "env_steps": 10})
     run.update_metrics({"final": {"eval_return": torch.tensor(3.0)}, "env_steps": 20})
     run.append_epoch_metrics({"cell_coverage": 0.25, "eval_return": float("nan")})
@@ -53,6 +55,8 @@ def test_run_dir_bad_config_and_stages(tmp_path):
     run = RunDir(tmp_path)
     with pytest.raises(TypeError, match="dataclass"):
         run.save_config(["not", "a", "config"])
+    with pytest.raises(TypeError, match="JSON"):
+        run.update_metrics({"model": torch.nn.Linear(1, 1)})
     assert not run.stage_done("discover") and run.stage_info("discover") is None
     run.mark_stage_done("discover", artifact="vqvae.pt", loss=0.9)
     assert run.stage_done("discover") and not run.stage_done("learn")

@@ -26,17 +26,19 @@ __all__ = ["RunDir", "make_logger", "log_scalars", "seed_everything", "to_jsonab
 LOGGER_BACKENDS = ("csv", "tensorboard", "wandb", "mlflow", "none")
 
 
-def to_jsonable(value: Any) -> Any:
+def to_jsonable(value: Any, strict: bool = True) -> Any:
     """Converts tensors, numpy values, dataclasses, paths and devices into JSON-serialisable values.
 
-    Non-finite floats become ``None`` (JSON has no NaN/inf).
+    Non-finite floats become ``None`` (JSON has no NaN/inf). Other objects raise ``TypeError`` when
+    ``strict``, else become a string (classes and functions by their qualified name, e.g. a loss class
+    stored in a config).
     """
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return to_jsonable(dataclasses.asdict(value))
+        return to_jsonable({f.name: getattr(value, f.name) for f in dataclasses.fields(value)}, strict)
     if isinstance(value, Mapping):
-        return {str(k): to_jsonable(v) for k, v in value.items()}
+        return {str(k): to_jsonable(v, strict) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [to_jsonable(v) for v in value]
+        return [to_jsonable(v, strict) for v in value]
     if isinstance(value, torch.Tensor):
         return to_jsonable(value.detach().cpu().tolist())
     if isinstance(value, np.ndarray):
@@ -49,17 +51,22 @@ def to_jsonable(value: Any) -> Any:
         return value
     if isinstance(value, (Path, torch.device, torch.dtype)):
         return str(value)
+    if not strict:
+        if hasattr(value, "__qualname__"):
+            return f"{getattr(value, '__module__', '')}.{value.__qualname__}".lstrip(".")
+        return repr(value)
     raise TypeError(f"cannot store a value of type {type(value).__name__} in JSON: {value!r}")
 
 
-def write_json_atomic(path: str | os.PathLike, data: Any) -> Path:
-    """Writes ``data`` as JSON to ``path`` through a temporary file in the same folder and ``os.replace``."""
+def write_json_atomic(path: str | os.PathLike, data: Any, strict: bool = True) -> Path:
+    """Writes ``data`` as JSON to ``path`` through a temporary file in the same folder and ``os.replace``
+    (``strict``: see :func:`to_jsonable`)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "w") as f:
-            json.dump(to_jsonable(data), f, indent=2)
+            json.dump(to_jsonable(data, strict), f, indent=2)
             f.write("\n")
         os.replace(tmp, path)
     except BaseException:
@@ -126,10 +133,11 @@ class RunDir:
 
     # config ------------------------------------------------------------------------------------------
     def save_config(self, config: Any) -> Path:
-        """Writes a dataclass or a mapping to ``config.json``."""
+        """Writes a dataclass or a mapping to ``config.json`` (values JSON cannot hold, e.g. a loss class,
+        are stored by name)."""
         if not (isinstance(config, Mapping) or (dataclasses.is_dataclass(config) and not isinstance(config, type))):
             raise TypeError(f"save_config expects a dataclass instance or a mapping, got {type(config).__name__}")
-        return write_json_atomic(self.path / self.CONFIG, config)
+        return write_json_atomic(self.path / self.CONFIG, config, strict=False)
 
     def read_config(self) -> dict:
         """The stored config as a dict (``{}`` when none was saved)."""
