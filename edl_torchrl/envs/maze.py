@@ -29,6 +29,8 @@ MAX_REPULSION = 0.01
 PRE_CROSSING = 0.999
 #: Margin of the start-state rejection rule (§2.4).
 START_MARGIN = 0.05
+#: Options of ``Maze(corner_rule=...)``.
+CORNER_RULES = ("reference", "exact")
 #: Collision fraction of an axis that does not collide (fractions of real collisions are in [0, 1]).
 _NEVER = 1e4
 
@@ -50,6 +52,13 @@ class Maze:
             cell farthest (in moves) from the first start cell.
         name: a label.
         device: where the tensors live.
+        corner_rule: how ``move`` finds the cell the agent is in just before crossing a boundary.
+            ``"reference"`` (default, faithful to the original code, §2.3): ``round(pos + 0.999 r
+            delta)``; near a grid corner (when the two axes cross within ~0.1 % of the step of
+            each other) this can use the wrong cell, and the agent then passes through a wall
+            corner into a non-cell (about 1e-5 of random steps). ``"exact"``: the crossing order
+            decides (the other axis' cell has changed iff it crossed earlier; ties count as the
+            y crossing first), so walls are never crossed; otherwise identical.
 
     Raises:
         ValueError: walls off the half-integer grid or not axis-aligned, cells that are not
@@ -65,8 +74,11 @@ class Maze:
         goal_cells: Sequence[Sequence[int]] | torch.Tensor | None = None,
         name: str = "custom",
         device: torch.device | str = "cpu",
+        corner_rule: str = "reference",
     ) -> None:
-        self.name = name
+        if corner_rule not in CORNER_RULES:
+            raise ValueError(f"corner_rule must be one of {CORNER_RULES}, got {corner_rule!r}")
+        self.name, self.corner_rule = name, corner_rule
         cell_list = _as_cells(cells, "cells")
         if not cell_list:
             raise ValueError("a maze needs at least one cell")
@@ -153,6 +165,7 @@ class Maze:
         start_xy: tuple[int, int] = (0, 0),
         name: str = "custom",
         device: torch.device | str = "cpu",
+        corner_rule: str = "reference",
     ) -> Maze:
         """Build a maze from an ASCII map in the style of ``edl_reference.md`` §2.5.
 
@@ -210,6 +223,7 @@ class Maze:
             goal_cells=[to_xy(c) for c in goals] if goals else None,
             name=name,
             device=device,
+            corner_rule=corner_rule,
         )
 
     # ------------------------------------------------------------------ properties
@@ -314,7 +328,7 @@ class Maze:
         blocked = torch.zeros(px.shape[0], dtype=torch.bool, device=px.device)
         rows = None  # indices (into the batch) of the rows still being resolved; None = all
         for depth in range(MAX_DEPTH + 1):
-            hit_x, hit_y, frac_x, frac_y, step_x, step_y = self._detect(px, py, dx, dy)
+            hit_x, hit_y, frac_x, frac_y, step_x, step_y, bound_x, bound_y = self._detect(px, py, dx, dy)
             collided = (hit_x + hit_y) > 0
             sel = collided.nonzero().squeeze(1)
             if sel.numel() == 0:
@@ -326,6 +340,7 @@ class Maze:
                 rows = rows[sel]
             px, py, dx, dy = px[sel], py[sel], dx[sel], dy[sel]
             hit_x, hit_y, step_x, step_y = hit_x[sel], hit_y[sel], step_x[sel], step_y[sel]
+            bound_x, bound_y = bound_x[sel], bound_y[sel]
             # fraction of the step at which each axis collides (_NEVER if it does not)
             when_x = frac_x[sel].add_(1.0 - hit_x, alpha=_NEVER)  # exact where hit (adds 0)
             when_y = frac_y[sel].add_(1.0 - hit_y, alpha=_NEVER)
@@ -334,15 +349,20 @@ class Maze:
             on_y = y_first.to(px.dtype).mul_(hit_y)
             on_x = hit_x * (1.0 - on_y)
             first = torch.minimum(when_x, when_y)
-            px = torch.addcmul(px, first, dx)  # contact point
-            py = torch.addcmul(py, first, dy)
+            contact_x = torch.addcmul(px, first, dx)
+            contact_y = torch.addcmul(py, first, dy)
             if depth < MAX_DEPTH:
+                # on the collision axis: the wall's coordinate (= the contact point, exactly)
+                # pushed back by the repulsion; on the other axis: the contact point
                 rho_x, rho_y = rho_fn(sel.numel())
-                px = px - on_x * step_x * rho_x  # step = sign(delta) on the crossing axis
-                py = py - on_y * step_y * rho_y
+                pushed_x = _push_back(bound_x, step_x, rho_x)
+                pushed_y = _push_back(bound_y, step_y, rho_y)
+                px = torch.addcmul(contact_x, on_x, pushed_x - contact_x)  # blend by the 0/1 axis flag
+                py = torch.addcmul(contact_y, on_y, pushed_y - contact_y)
                 leftover = 1.0 - first
                 dx, dy = on_y * leftover * dx, on_x * leftover * dy  # slide along the wall
             else:
+                px, py = contact_x, contact_y
                 dx, dy = torch.zeros_like(dx), torch.zeros_like(dy)
             out_x.index_copy_(0, rows, px + dx)
             out_y.index_copy_(0, rows, py + dy)
@@ -351,22 +371,29 @@ class Maze:
     def _detect(self, px, py, dx, dy):
         """Per-axis boundary crossings of ``pos -> pos + delta`` and the walls that block them.
 
-        Returns (hit_x, hit_y, frac_x, frac_y, step_x, step_y): hit = 1.0 where the crossed
+        Returns (hit_x, hit_y, frac_x, frac_y, step_x, step_y, bound_x, bound_y): hit = 1.0 where the crossed
         boundary is a wall of the cell the agent is in just before crossing, frac = fraction of
         the step at which the boundary is reached (meaningful where a boundary is crossed), and
-        step = round(pos + delta) - round(pos) in {-1, 0, 1} (= sign(delta) where crossing).
+        step = round(pos + delta) - round(pos) in {-1, 0, 1} (= sign(delta) where crossing) and
+        bound = round(pos) + step / 2, the boundary crossed.
         """
         cell_x, cell_y = torch.round(px), torch.round(py)  # half to even, like np.round
         step_x = torch.round(px + dx).sub_(cell_x)
         step_y = torch.round(py + dy).sub_(cell_y)
         # r = (boundary - pos) / delta; the denominator is delta + 1 where nothing is crossed so
         # that r stays finite there (those rows are masked by the wall table's step=0 entries).
-        frac_x = torch.add(cell_x, step_x, alpha=0.5).sub_(px).div_(dx + 1.0 - step_x.abs())
-        frac_y = torch.add(cell_y, step_y, alpha=0.5).sub_(py).div_(dy + 1.0 - step_y.abs())
+        bound_x = torch.add(cell_x, step_x, alpha=0.5)  # the boundary crossed (where crossing)
+        bound_y = torch.add(cell_y, step_y, alpha=0.5)
+        frac_x = (bound_x - px).div_(dx + 1.0 - step_x.abs())
+        frac_y = (bound_y - py).div_(dy + 1.0 - step_y.abs())
         # cell just before the crossing, round(pos + 0.999 r delta): on the crossing axis that is
         # always the current cell; on the other axis it has to be computed.
-        before_y = torch.addcmul(py, frac_x, dy, value=PRE_CROSSING).round_()
-        before_x = torch.addcmul(px, frac_y, dx, value=PRE_CROSSING).round_()
+        if self.corner_rule == "reference":
+            before_y = torch.addcmul(py, frac_x, dy, value=PRE_CROSSING).round_()
+            before_x = torch.addcmul(px, frac_y, dx, value=PRE_CROSSING).round_()
+        else:  # "exact": the other axis' cell changed before this crossing iff it crossed first
+            before_y = torch.addcmul(cell_y, step_y, frac_y <= frac_x)  # a tie counts as y first
+            before_x = torch.addcmul(cell_x, step_x, frac_x < frac_y)
         grid_cx = (cell_x - self._grid_x0).clamp_(0, self._grid_w - 1)
         grid_cy = (cell_y - self._grid_y0).clamp_(0, self._grid_h - 1)
         grid_by = (before_y - self._grid_y0).clamp_(0, self._grid_h - 1)
@@ -376,7 +403,7 @@ class Maze:
         index_y = (grid_bx * rows3).add_(grid_cy, alpha=3).add_(step_y).add_(1.0).long()
         hit_x = torch.take(self._wall_table_x, index_x)
         hit_y = torch.take(self._wall_table_y, index_y)
-        return hit_x, hit_y, frac_x, frac_y, step_x, step_y
+        return hit_x, hit_y, frac_x, frac_y, step_x, step_y, bound_x, bound_y
 
     # ------------------------------------------------------------------ sampling
     def sample_uniform(
@@ -463,6 +490,17 @@ class Maze:
 
 
 # ---------------------------------------------------------------------- helpers
+def _push_back(bound: torch.Tensor, step: torch.Tensor, rho) -> torch.Tensor:
+    """``bound - step * rho``, but at least one float32 ulp inside the wall.
+
+    The reference works in float64; in float32 a repulsion below half an ulp (rho < ~1e-7 at
+    |x| ~ 2, probability ~1e-5 per collision) would leave the agent exactly on the wall, where
+    banker's rounding can place it in the cell behind the wall. Rows with step 0 return bound.
+    """
+    pushed = bound - step * rho
+    return torch.where(pushed == bound, torch.nextafter(bound, bound - step), pushed)
+
+
 def _check_count(n: int) -> int:
     if isinstance(n, bool) or not isinstance(n, int) or n < 0:
         raise ValueError(f"the number of samples must be a non-negative int, got {n!r}")
@@ -634,13 +672,14 @@ def maze_names() -> list[str]:
     return list(LAYOUTS) + list(_ALIASES)
 
 
-def get_maze(name: str, device: torch.device | str = "cpu") -> Maze:
+def get_maze(name: str, device: torch.device | str = "cpu", corner_rule: str = "reference") -> Maze:
     """One of the paper's mazes by short name (``bottleneck``, ``square``, ``corridor``,
-    ``corridor_left``, ``tree``) or reference name (``square_bottleneck``, ``square_a``, ...)."""
+    ``corridor_left``, ``tree``) or reference name (``square_bottleneck``, ``square_a``, ...);
+    ``corner_rule`` as in :class:`Maze`."""
     if isinstance(name, Maze):
         return name.to(device)
     short = _ALIASES.get(name, name)
     if short not in LAYOUTS:
         raise ValueError(f"unknown maze {name!r}; known mazes: {', '.join(maze_names())}")
     text, start_xy, _ = LAYOUTS[short]
-    return Maze.from_ascii(text, start_xy=start_xy, name=short, device=device)
+    return Maze.from_ascii(text, start_xy=start_xy, name=short, device=device, corner_rule=corner_rule)

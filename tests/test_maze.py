@@ -1,0 +1,411 @@
+"""Maze geometry and the §2.3 collision rule (edl_reference.md §2.3-§2.5, §12)."""
+import math
+import random
+
+import numpy as np
+import pytest
+import torch
+
+from edl_torchrl.envs import Maze, get_maze, maze_names
+from edl_torchrl.envs.maze import DOWN, LEFT, RIGHT, UP
+
+MAZES = ["square", "bottleneck", "corridor", "corridor_left", "tree"]
+
+
+# ---------------------------------------------------------------------- layouts (§2.5, typed from the spec)
+def _h(y, x0, x1):
+    return [("h", x, y) for x in np.arange(x0 + 0.5, x1, 1.0)]
+
+
+def _v(x, y0, y1):
+    return [("v", x, y) for y in np.arange(y0 + 0.5, y1, 1.0)]
+
+
+SPEC_WALLS = {
+    "square": (
+        [(-4.5, -0.5, 4.5), (-3.5, 0.5, 3.5), (-2.5, 0.5, 2.5), (-1.5, 0.5, 1.5), (0.5, -0.5, 0.5), (0.5, 1.5, 2.5),
+         (0.5, 3.5, 4.5)],
+        [(-0.5, -4.5, 0.5), (0.5, -3.5, -2.5), (0.5, -1.5, 0.5), (1.5, -1.5, 0.5), (2.5, -2.5, 0.5), (3.5, -3.5, 0.5),
+         (4.5, -4.5, 0.5)],
+    ),
+    "bottleneck": (
+        [(-0.5, -0.5, 9.5), (0.5, 6.5, 7.5), (1.5, 4.5, 6.5), (1.5, 7.5, 9.5), (4.5, -0.5, 4.5), (9.5, -0.5, 9.5)],
+        [(-0.5, -0.5, 9.5), (4.5, -0.5, 0.5), (4.5, 1.5, 4.5), (6.5, 3.5, 9.5), (7.5, 0.5, 1.5), (9.5, -0.5, 9.5)],
+    ),
+    "corridor": ([(-0.5, -5.5, 5.5), (0.5, -5.5, 5.5)], [(-5.5, -0.5, 0.5), (5.5, -0.5, 0.5)]),
+    "tree": (
+        [(-6.5, -6.5, -5.5), (-6.5, -2.5, -1.5), (-6.5, 1.5, 2.5), (-6.5, 5.5, 6.5), (-4.5, -5.5, -2.5),
+         (-4.5, 2.5, 5.5), (-3.5, -6.5, -4.5), (-3.5, -3.5, -1.5), (-3.5, 1.5, 3.5), (-3.5, 4.5, 6.5),
+         (-2.5, -3.5, 3.5), (-1.5, -4.5, -0.5), (-1.5, 0.5, 4.5), (0.5, -0.5, 0.5)],
+        [(-6.5, -6.5, -3.5), (-5.5, -6.5, -4.5), (-4.5, -3.5, -1.5), (-3.5, -3.5, -2.5), (-2.5, -6.5, -4.5),
+         (-1.5, -6.5, -3.5), (-0.5, -1.5, 0.5), (0.5, -1.5, 0.5), (1.5, -6.5, -3.5), (2.5, -6.5, -4.5),
+         (3.5, -3.5, -2.5), (4.5, -3.5, -1.5), (5.5, -6.5, -4.5), (6.5, -6.5, -3.5)],
+    ),
+}
+SPEC_WALLS["corridor_left"] = SPEC_WALLS["corridor"]
+
+_TREE_HALF = [(4, -2), (3, -2), (2, -2), (1, -2), (4, -3), (4, -4), (5, -4), (6, -4), (3, -4), (2, -4), (6, -5),
+              (6, -6), (2, -5), (2, -6)]
+SPEC_CELLS = {
+    "square": [(0, 0), (0, -1), (0, -2), (0, -3), (0, -4), (1, -4), (2, -4), (3, -4), (4, -4), (4, -3), (4, -2),
+               (4, -1), (4, 0), (1, -2), (2, -2), (2, -1), (2, 0)],
+    "bottleneck": [(x, y) for x in range(10) for y in range(10)],
+    "corridor": [(x, 0) for x in range(-5, 6)],
+    "corridor_left": [(x, 0) for x in range(-5, 6)],
+    "tree": [(0, 0), (0, -1), (0, -2)] + _TREE_HALF + [(-x, y) for x, y in _TREE_HALF],
+}
+SPEC_START = {"square": (0, 0), "bottleneck": (0, 0), "corridor": (0, 0), "corridor_left": (-5, 0), "tree": (0, 0)}
+SPEC_GOALS = {"square": {(4, -1), (4, 0)}, "bottleneck": {(9, 9)}, "corridor": {(5, 0)}, "corridor_left": {(5, 0)},
+              "tree": {(-6, -6), (6, -6)}}
+
+
+def _unit_wall_keys(maze: Maze) -> set:
+    """The maze's unit walls as ("h", x_centre, y) / ("v", x, y_centre) tuples."""
+    keys = set()
+    for (x0, y0), (x1, y1) in maze.walls.tolist():
+        keys.add(("h", (x0 + x1) / 2, y0) if y0 == y1 else ("v", x0, (y0 + y1) / 2))
+    return keys
+
+
+@pytest.mark.parametrize("name", MAZES)
+def test_layout_matches_spec(name):
+    maze = get_maze(name)
+    horizontal, vertical = SPEC_WALLS[name]
+    expected = {w for spec in horizontal for w in _h(*spec)} | {w for spec in vertical for w in _v(*spec)}
+    assert _unit_wall_keys(maze) == expected
+    assert {tuple(c) for c in maze.cells.int().tolist()} == set(SPEC_CELLS[name])
+    assert maze.cells.shape == (len(SPEC_CELLS[name]), 2) and maze.cells.dtype == torch.float32
+    assert [tuple(c) for c in maze.start_cells.int().tolist()] == [SPEC_START[name]]
+    assert {tuple(c) for c in maze.goal_cells.int().tolist()} == SPEC_GOALS[name]
+    assert maze.is_closed
+
+
+@pytest.mark.parametrize("name,count", [("square", 36), ("bottleneck", 61), ("corridor", 24), ("tree", 64)])
+def test_unit_wall_counts(name, count):  # §12
+    assert get_maze(name).num_unit_walls == count
+
+
+def test_names_bounds_and_aliases():
+    for short, reference in [("bottleneck", "square_bottleneck"), ("square", "square_a"),
+                             ("corridor", "square_corridor"), ("corridor_left", "square_corridor2"),
+                             ("tree", "square_tree")]:
+        assert get_maze(reference).name == short
+        assert torch.equal(get_maze(reference).cells, get_maze(short).cells)
+        assert short in maze_names() and reference in maze_names()
+    assert get_maze("bottleneck").bounds == (-0.5, 9.5, -0.5, 9.5)
+    assert get_maze("square").bounds == (-0.5, 4.5, -4.5, 0.5)
+    assert get_maze("corridor").bounds == (-5.5, 5.5, -0.5, 0.5)
+    assert get_maze("tree").bounds == (-6.5, 6.5, -6.5, 0.5)
+    with pytest.raises(ValueError, match="known mazes: bottleneck, square, corridor"):
+        get_maze("labyrinth")
+
+
+# ---------------------------------------------------------------------- §2.3 test vectors (ρ = 0.005)
+VECTORS = {
+    "square": [((0, 0), (0.95, 0.3), (0.495, 0.3)), ((0, 0), (0.3, 0.95), (0.3, 0.495)),
+               ((0, 0), (-0.95, -0.95), (-0.495, -0.95)), ((0, -0.2), (0.2, -0.95), (0.2, -1.15)),
+               ((0.2, -1.8), (0.95, -0.4), (1.15, -2.2)), ((0.3, 0.2), (0.9, 0.9), (0.495, 0.495)),
+               ((1.0, -2.3), (0.5, -0.9), (1.5, -2.495)), ((1.9, -2.1), (0.9, 0.9), (2.495, -1.2)),
+               ((3.9, -3.9), (0.9, -0.9), (4.495, -4.495)), ((3.0, -4.0), (0.9, 0.95), (3.9, -3.505)),
+               ((2.4, -0.2), (0.95, 0), (2.495, -0.2)),
+               ((0, -2), (0.95, 0.95), (0.95, -1.05))],  # the corner-cutting edge case of §2.3
+    "bottleneck": [((4.2, 1.0), (0.9, 0), (5.1, 1.0)), ((4.2, 2.0), (0.9, 0), (4.495, 2.0)),
+                   ((4.2, 3.2), (0.9, 0.9), (4.495, 4.1)), ((6.2, 6.0), (0.9, 0.1), (6.495, 6.1))],
+    "tree": [((0, 0), (0.9, -0.9), (0.495, -0.9)), ((0, -1.6), (0.3, -0.9), (0.3, -2.5)),
+             ((-3.8, -2.0), (-0.9, -0.9), (-4.495, -2.9))],
+}
+
+
+@pytest.mark.parametrize("name", list(VECTORS))
+def test_move_vectors(name):
+    start, delta, expected = (torch.tensor([v[i] for v in VECTORS[name]], dtype=torch.float32) for i in range(3))
+    result = get_maze(name).move(start, delta, repulsion=0.005)
+    torch.testing.assert_close(result, expected, atol=1e-5, rtol=0)
+    # random repulsion U[0, 0.01): within 0.011 per axis of the fixed-ρ result
+    random_result = get_maze(name).move(start, delta, generator=torch.Generator().manual_seed(0))
+    assert (random_result - expected).abs().max() < 0.011
+
+
+def test_move_repulsion_is_seeded_and_keeps_shape():
+    maze = get_maze("square")
+    pos = torch.zeros(3, 4, 2)
+    delta = torch.full((3, 4, 2), 0.9)
+    a = maze.move(pos, delta, generator=torch.Generator().manual_seed(5))
+    b = maze.move(pos, delta, generator=torch.Generator().manual_seed(5))
+    c = maze.move(pos, delta, generator=torch.Generator().manual_seed(6))
+    assert a.shape == (3, 4, 2) and torch.equal(a, b) and not torch.equal(a, c)
+    assert ((a > 0.49) & (a <= 0.5)).all()
+
+
+# ---------------------------------------------------------------------- a slow scalar reference of §2.3
+def reference_move(walls: set, start, delta, rho, depth=0, corner_rule="reference"):
+    """§2.3 written out literally (float64, Python's round is half to even like np.round).
+
+    ``corner_rule="exact"`` replaces the 0.999 rule for the cell before a crossing by the
+    crossing order (see ``Maze``)."""
+    cx, cy = start
+    dx, dy = delta
+    x0, y0 = round(cx), round(cy)
+    sx, sy = math.copysign(1, dx) if dx else 0, math.copysign(1, dy) if dy else 0
+    collisions = []
+    nx, ny = abs(round(cx + dx) - x0), abs(round(cy + dy) - y0)
+    rx_first = (x0 + sx * 0.5 - cx) / dx if nx else math.inf
+    ry_first = (y0 + sy * 0.5 - cy) / dy if ny else math.inf
+    for i in range(nx):
+        bx = x0 + sx * (i + 0.5)
+        r = (bx - cx) / dx
+        cell = (round(cx + 0.999 * r * dx), round(cy + 0.999 * r * dy))
+        if corner_rule == "exact":
+            cell = (x0 + sx * i, y0 + sy * (ry_first <= r))
+        wall = ("v", cell[0] + 0.5, cell[1]) if dx > 0 else ("v", cell[0] - 0.5, cell[1])
+        if wall in walls:
+            collisions.append((r, "right" if dx > 0 else "left"))
+    for i in range(abs(round(cy + dy) - y0)):
+        by = y0 + sy * (i + 0.5)
+        r = (by - cy) / dy
+        cell = (round(cx + 0.999 * r * dx), round(cy + 0.999 * r * dy))
+        if corner_rule == "exact":
+            cell = (x0 + sx * (rx_first < r), y0 + sy * i)
+        wall = ("h", cell[0], cell[1] + 0.5) if dy > 0 else ("h", cell[0], cell[1] - 0.5)
+        if wall in walls:
+            collisions.append((r, "up" if dy > 0 else "down"))
+    if not collisions:
+        return cx + dx, cy + dy
+    r, side = min(collisions)  # smallest r, ties alphabetically: down < left < right < up
+    if depth >= 3:
+        return cx + r * dx, cy + r * dy
+    if side in ("left", "right"):
+        new_start, remaining = (cx + r * dx - sx * rho(), cy + r * dy), (0.0, (1 - r) * dy)
+    else:
+        new_start, remaining = (cx + r * dx, cy + r * dy - sy * rho()), ((1 - r) * dx, 0.0)
+    return reference_move(walls, new_start, remaining, rho, depth + 1, corner_rule)
+
+
+def _transitions(maze: Maze, n: int, seed: int):
+    """Random transitions from states visited by a random walk (many of them next to walls)."""
+    g = torch.Generator().manual_seed(seed)
+    pos = maze.sample_uniform(n // 4, generator=g)
+    starts, deltas = [], []
+    for _ in range(4):
+        delta = (torch.rand(pos.shape, generator=g) * 2 - 1) * 0.95
+        delta[: n // 16, 0] = 0.0  # some axis-aligned moves
+        starts.append(pos)
+        deltas.append(delta)
+        pos = maze.move(pos, delta, generator=g)
+    return torch.cat(starts), torch.cat(deltas)
+
+
+@pytest.mark.parametrize("corner_rule", ["reference", "exact"])
+@pytest.mark.parametrize("name", MAZES)
+def test_move_matches_scalar_reference(name, corner_rule):
+    maze = get_maze(name, corner_rule=corner_rule)
+    walls = _unit_wall_keys(maze)
+    start, delta = _transitions(maze, 3000, seed=1)
+    fixed = maze.move(start, delta, repulsion=0.005)
+    randomised = maze.move(start, delta, generator=torch.Generator().manual_seed(2))
+    rng = random.Random(0)
+    for i, (s, d) in enumerate(zip(start.double().tolist(), delta.double().tolist())):
+        expected_fixed = reference_move(walls, s, d, lambda: 0.005, corner_rule=corner_rule)
+        expected_random = reference_move(walls, s, d, lambda: rng.uniform(0, 0.01), corner_rule=corner_rule)
+        assert max(abs(a - b) for a, b in zip(fixed[i].tolist(), expected_fixed)) < 1e-4, (s, d)
+        assert max(abs(a - b) for a, b in zip(randomised[i].tolist(), expected_random)) < 0.011, (s, d)
+
+
+def test_depth_cap_and_collision_count():
+    """A diagonal step into a corner collides on both axes: two bounces, leftover zero."""
+    maze = get_maze("square")
+    out = maze.move(torch.tensor([[0.2, 0.2]]), torch.tensor([[-0.9, 0.9]]), repulsion=0.0)
+    assert out[0, 0] > -0.5 and out[0, 1] < 0.5  # stays (one ulp) inside the walls
+    torch.testing.assert_close(out, torch.tensor([[-0.5, 0.5]]), atol=1e-6, rtol=0)
+
+
+# ---------------------------------------------------------------------- soak: 1e6 random steps per maze
+def _crosses_wall(maze: Maze, p: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
+    """Whether the straight segment p -> q crosses a unit wall (checked on the dense wall grid)."""
+    crossed = torch.zeros(p.shape[0], dtype=torch.bool)
+    for axis, (neg_side, pos_side) in enumerate([(LEFT, RIGHT), (DOWN, UP)]):
+        other = 1 - axis
+        cell = torch.round(p[:, axis])
+        step = torch.round(q[:, axis]) - cell
+        moved = step != 0
+        boundary = cell + 0.5 * step
+        t = (boundary - p[:, axis]) / torch.where(moved, q[:, axis] - p[:, axis], 1.0)
+        at = p[:, other] + t * (q[:, other] - p[:, other])
+        before = torch.empty_like(p)
+        before[:, axis], before[:, other] = cell, torch.round(at)
+        side = torch.where(step > 0, pos_side, neg_side)
+        crossed |= moved & maze.wall_between(before, side)
+    return crossed
+
+
+def _soak(maze: Maze, seed: int = 3, num_envs: int = 16384, steps: int = 62):
+    """Random-action steps (1.016e6 by default); yields (pos, delta, new) per batched step."""
+    g = torch.Generator().manual_seed(seed)
+    pos = maze.sample_start(num_envs, generator=g)
+    assert (maze.cell_index(pos) >= 0).all()
+    for step in range(steps):
+        delta = (torch.rand(num_envs, 2, generator=g) * 2 - 1) * 0.95
+        if step % 8 == 0:  # extreme actions too: full-range, diagonal
+            delta = torch.sign(delta) * 0.95
+        new = maze.move(pos, delta, generator=g)
+        assert ((new - pos).abs() <= 0.95 + 1e-5).all()
+        yield pos, delta, new
+        pos = new
+
+
+@pytest.mark.parametrize("name", MAZES)
+def test_soak_exact_corner_rule_never_leaves_free_space(name):
+    maze = get_maze(name, corner_rule="exact")
+    for step, (pos, _, new) in enumerate(_soak(maze)):
+        assert (maze.cell_index(new) >= 0).all(), f"left the free cells at step {step}"
+        assert not _crosses_wall(maze, pos, new).any(), f"crossed a wall at step {step}"
+
+
+@pytest.mark.parametrize("name", MAZES)
+def test_soak_reference_corner_rule_leaks_only_as_the_reference_does(name):
+    """The original's 0.999 rule lets ~1e-5 of random steps pass a wall corner (§2.3, Maze doc):
+    every wall crossing must be a transition where the scalar reference does the same."""
+    maze = get_maze(name)
+    walls, crossings = _unit_wall_keys(maze), 0
+    for pos, delta, new in _soak(maze):
+        crossed = _crosses_wall(maze, pos, new) & (maze.cell_index(pos) >= 0)
+        crossings += int(crossed.sum())
+        for i in crossed.nonzero().squeeze(1).tolist():
+            p, d = pos[i].double().tolist(), delta[i].double().tolist()
+            expected = reference_move(walls, p, d, lambda: 0.005)
+            assert max(abs(a - b) for a, b in zip(new[i].tolist(), expected)) < 0.011
+            assert reference_move(walls, p, d, lambda: 0.005, corner_rule="exact") != pytest.approx(expected, abs=0.011)
+    assert crossings < 1e-4 * 16384 * 62
+
+
+# ---------------------------------------------------------------------- sampling
+ORACLE_MOMENTS = {  # §2.5
+    "square": ((1.9412, -2.1765), (1.6153, 1.4929)),
+    "bottleneck": ((4.5, 4.5), (2.8868, 2.8868)),
+    "corridor": ((0.0, 0.0), (3.1754, 0.2887)),
+    "tree": ((0.0, -3.5161), (3.7442, 1.5895)),
+}
+
+
+@pytest.mark.parametrize("name", list(ORACLE_MOMENTS))
+def test_oracle_moments(name):
+    n = 200_000
+    samples = get_maze(name).sample_uniform(n, generator=torch.Generator().manual_seed(4))
+    mean, std = ORACLE_MOMENTS[name]
+    mean, std = torch.tensor(mean), torch.tensor(std)
+    assert samples.shape == (n, 2)
+    assert ((samples.mean(0) - mean).abs() < 5 * std / math.sqrt(n) + 1e-4).all()
+    assert ((samples.std(0) - std).abs() < 5 * std / math.sqrt(2 * n) + 1e-4).all()
+    assert (get_maze(name).cell_index(samples) >= 0).all()
+
+
+START_REGIONS = {  # §2.4: measured start regions (x range, y range), relative to the start cell
+    "square": ((-0.45, 0.45), (-0.5, 0.45)),
+    "bottleneck": ((-0.45, 0.5), (-0.45, 0.5)),
+    "corridor": ((-0.5, 0.5), (-0.45, 0.45)),
+    "tree": ((-0.45, 0.45), (-0.5, 0.45)),
+}
+
+
+@pytest.mark.parametrize("name", list(START_REGIONS))
+def test_sample_start_regions(name):
+    maze = get_maze(name)
+    samples = maze.sample_start(20_000, generator=torch.Generator().manual_seed(5)) - maze.start_cells[0]
+    for axis, (low, high) in enumerate(START_REGIONS[name]):
+        assert samples[:, axis].min() >= low - 1e-6 and samples[:, axis].min() < low + 0.01
+        assert samples[:, axis].max() <= high + 1e-6 and samples[:, axis].max() > high - 0.01
+
+
+def test_sampling_seeded_and_predicate():
+    maze = get_maze("square")
+    a = maze.sample_uniform(100, generator=torch.Generator().manual_seed(1))
+    b = maze.sample_uniform(100, generator=torch.Generator().manual_seed(1))
+    assert torch.equal(a, b)
+    right_arm = maze.sample_uniform(5000, generator=torch.Generator().manual_seed(2), predicate=lambda s: s[:, 0] > 3.5)
+    assert right_arm.shape == (5000, 2) and (right_arm[:, 0] > 3.5).all()
+    assert abs(right_arm[:, 1].mean().item() - (-2.0)) < 0.1  # uniform over the right arm x ∈ [3.5, 4.5]
+    with pytest.raises(RuntimeError, match="accepted only 0"):
+        maze.sample_uniform(10, predicate=lambda s: s[:, 0] > 100, max_rounds=5)
+    with pytest.raises(TypeError, match="bool tensor"):
+        maze.sample_uniform(10, predicate=lambda s: s[:, 0])
+    with pytest.raises(ValueError, match="non-negative int"):
+        maze.sample_uniform(-1)
+    assert maze.sample_start(0).shape == (0, 2)
+
+
+def test_cell_index():
+    maze = get_maze("square")
+    pos = torch.tensor([[0.0, 0.0], [0.2, -3.9], [1.0, 0.0], [10.0, 10.0], [4.4, -0.2]])
+    index = maze.cell_index(pos)
+    assert index[[2, 3]].tolist() == [-1, -1]  # (1, 0) is a wall block, (10, 10) is outside
+    assert maze.cells[index[[0, 1, 4]]].tolist() == [[0.0, 0.0], [0.0, -4.0], [4.0, 0.0]]
+    assert maze.cell_index(torch.zeros(3, 4, 2)).shape == (3, 4)
+    assert torch.equal(maze.cell_index(maze.cells), torch.arange(maze.num_cells))
+
+
+# ---------------------------------------------------------------------- user mazes
+def test_user_maze_from_cells_walls_and_ascii_agree():
+    ascii_maze = Maze.from_ascii(
+        """
+        +---+---+
+        | S   G |
+        +   +---+
+        | . |
+        +---+
+        """, start_xy=(2, 3), name="tiny")
+    walls = [((1.5, 3.5), (3.5, 3.5)), ((1.5, 1.5), (1.5, 3.5)), ((3.5, 2.5), (3.5, 3.5)),
+             ((2.5, 2.5), (3.5, 2.5)), ((2.5, 1.5), (2.5, 2.5)), ((1.5, 1.5), (2.5, 1.5))]
+    listed = Maze(cells=[(2, 3), (3, 3), (2, 2)], walls=walls, start_cells=[(2, 3)], goal_cells=[(3, 3)])
+    assert _unit_wall_keys(ascii_maze) == _unit_wall_keys(listed)
+    assert ascii_maze.num_unit_walls == 8
+    assert {tuple(c) for c in ascii_maze.cells.int().tolist()} == {(2, 3), (3, 3), (2, 2)}
+    assert ascii_maze.goal_cells.tolist() == [[3.0, 3.0]] and ascii_maze.is_closed
+    out = ascii_maze.move(torch.tensor([[2.0, 3.0]]), torch.tensor([[0.0, -0.9]]), repulsion=0.005)
+    torch.testing.assert_close(out, torch.tensor([[2.0, 2.1]]))
+    # default goal: the cell farthest from the start
+    assert Maze(cells=[(0, 0), (1, 0), (2, 0)], walls=[]).goal_cells.tolist() == [[2.0, 0.0]]
+    assert not Maze(cells=[(0, 0), (1, 0)], walls=[]).is_closed
+
+
+def test_user_maze_validation_errors():
+    with pytest.raises(ValueError, match="half-integer grid"):
+        Maze(cells=[(0, 0)], walls=[((0.0, 0.5), (1.0, 0.5))])
+    with pytest.raises(ValueError, match="axis-aligned"):
+        Maze(cells=[(0, 0)], walls=[((-0.5, -0.5), (0.5, 0.5))])
+    with pytest.raises(ValueError, match="start cell .* is not one of the maze's cells"):
+        Maze(cells=[(0, 0)], walls=[], start_cells=[(1, 0)])
+    with pytest.raises(ValueError, match="disconnected"):
+        Maze(cells=[(0, 0), (1, 0)], walls=[((0.5, -0.5), (0.5, 0.5))])
+    with pytest.raises(ValueError, match="disconnected"):
+        Maze(cells=[(0, 0), (2, 0)], walls=[])
+    with pytest.raises(ValueError, match="integer coordinates"):
+        Maze(cells=[(0.5, 0)], walls=[])
+    with pytest.raises(ValueError, match="duplicates"):
+        Maze(cells=[(0, 0), (0, 0)], walls=[])
+    with pytest.raises(ValueError, match="goal cell"):
+        Maze(cells=[(0, 0)], walls=[], goal_cells=[(3, 3)])
+    with pytest.raises(ValueError, match="no start cell"):
+        Maze.from_ascii("+---+\n| . |\n+---+")
+    with pytest.raises(ValueError, match="unexpected characters"):
+        Maze.from_ascii("+---+\n| X |\n+---+")
+    maze = get_maze("square")
+    with pytest.raises(ValueError, match="same shape"):
+        maze.move(torch.zeros(3, 2), torch.zeros(3, 3))
+    with pytest.raises(ValueError, match=r"\|delta\| < 1"):
+        maze.move(torch.zeros(1, 2), torch.ones(1, 2))
+    with pytest.raises(ValueError, match="non-finite"):
+        maze.move(torch.zeros(1, 2), torch.tensor([[float("nan"), 0.0]]))
+
+
+def test_plot_and_to():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    maze = get_maze("tree")
+    fig, ax = plt.subplots()
+    assert maze.plot(ax) is ax
+    assert len(ax.collections) == 1 and len(ax.collections[0].get_segments()) == 64
+    plt.close(fig)
+    assert maze.to("cpu") is maze
