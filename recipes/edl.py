@@ -1,0 +1,221 @@
+"""EDL on any maze: Explore -> Discover -> Learn -> Evaluate (Campos et al., 2020).
+
+    python recipes/edl.py --maze square --reward sr --explore oracle --epochs 50 --seed 0
+    python recipes/edl.py --maze square --reward dense              # EDL without Sibling Rivalry (ablation)
+    python recipes/edl.py --maze tree --explore smm --smm-buffer runs/smm_tree_s0 --smm-epoch 5
+
+Stages (each an artifact in ``--out``, so a re-run resumes from the last finished stage or checkpoint):
+
+1. Explore: states from the oracle (uniform p(s), 4096 samples) or an SMM run (``--smm-buffer`` = an SMM
+   run directory or a states memmap; without it, SMM is trained first into ``--out/explore_smm``).
+2. Discover: a VQ-VAE fit on those states (``discover/``: model, loss curve, centroids, code partition).
+3. Learn: PPO on the EDL reward of the frozen VQ-VAE, the policy conditioned on the codebook vector e_z.
+   ``--reward sr`` (default, the reference's EDL+SR) plays sibling pairs with Sibling Rivalry, gamma = 1,
+   no final bootstrap and 3 hidden layers (as the reference runs it); ``dense`` is the reference's EDL
+   without SR (1[d <= 0.15] - d); ``loglik`` the paper's -||s' - c_z||^2; ``posterior`` q(z|s').
+4. Evaluate: 20 stochastic rollouts per skill from the start cell's centre: ``cell_coverage``, skill plot,
+   per-skill reward landscapes (Appendix Fig. 10), learning curves; everything in ``metrics.json``.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+import torch
+from torchrl.envs import TransformedEnv
+
+from edl_torchrl.envs import PointMazeEnv, get_maze
+from edl_torchrl.eval import (
+    plot_curves,
+    plot_reward_landscapes,
+    plot_skills,
+    rollout_skills,
+    save_figure,
+    skills_outside,
+)
+from edl_torchrl.modules import make_beta_actor, make_value_critic
+from edl_torchrl.objectives.sibling_rivalry import SR_EPSILON, SR_HIDDEN_SIZES, SiblingRivalry
+from edl_torchrl.rewards.edl import REWARD_NAMES, SUCCESS_RADIUS, make_edl_reward
+from edl_torchrl.stages.discover import DiscoverConfig, discover
+from edl_torchrl.stages.explore import explore_oracle, load_states, save_states
+from edl_torchrl.stages.learn import LearnConfig, LearnResult, SkillEvaluator, learn
+from edl_torchrl.utils import RunDir
+
+EXPLORERS = ("oracle", "smm")
+
+
+def build_parser(description: str = __doc__, **defaults) -> argparse.ArgumentParser:
+    """The recipe's flags; ``defaults`` overrides (the bottleneck recipe pins maze / reward / explore)."""
+    p = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--maze", default="square", help="maze name (edl_torchrl.envs.maze_names())")
+    p.add_argument("--reward", default="sr", choices=REWARD_NAMES, help="EDL reward (sr = EDL + Sibling Rivalry)")
+    p.add_argument("--explore", default="oracle", choices=EXPLORERS)
+    p.add_argument("--smm-buffer", default=None, help="SMM run directory or states memmap (explore=smm)")
+    p.add_argument("--smm-epoch", type=int, default=None, help="which saved SMM buffer (default: its config's)")
+    p.add_argument("--epochs", type=int, default=50, help="Learn epochs (paper budget: 50)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--out", default=None, help="run directory (default runs/edl_<reward>_<maze>_s<seed>)")
+    budget = p.add_argument_group("budget overrides (defaults = the reference; lower them for quick runs / tests)")
+    budget.add_argument("--num-samples", type=int, default=4096, help="oracle states for the VQ-VAE")
+    budget.add_argument("--vqvae-iterations", type=int, default=50_000)
+    budget.add_argument("--updates-per-epoch", type=int, default=50)
+    budget.add_argument("--num-pairs", type=int, default=50, help="episodes (SR: sibling pairs) per PPO batch")
+    budget.add_argument("--eval-rollouts", type=int, default=20, help="rollouts per skill in evaluations")
+    budget.add_argument("--hidden-layers", type=int, default=None,
+                        help="hidden layers of policy/value (default: 3 for sr as the reference runs it, else 2)")
+    budget.add_argument("--sr-epsilon", type=float, default=SR_EPSILON)
+    budget.add_argument("--no-progress", action="store_true")
+    p.set_defaults(**defaults)
+    return p
+
+
+def explore_states(args, maze, run: RunDir):
+    """Stage 1. Oracle samples, or the states of an SMM run (trained here when no buffer is given)."""
+    if args.explore == "oracle":
+        return explore_oracle(maze, args.num_samples, generator=torch.Generator().manual_seed(args.seed))
+    from edl_torchrl.stages.explore import SMMArtifact, explore_smm
+
+    source = Path(args.smm_buffer) if args.smm_buffer else None
+    if source is not None and not (source / "smm_artifact.json").exists():
+        return load_states(source)  # a states memmap
+    smm = SMMArtifact.load(source) if source is not None else explore_smm(
+        maze, run_dir=run / "explore_smm", device=args.device, seed=args.seed, progress=not args.no_progress)
+    return smm.states(args.smm_epoch)
+
+
+def build_learner(args, maze, artifact):
+    """Env with EDL's skill prior, reward, actor/critic and (for sr) the Sibling Rivalry batch source."""
+    sr = args.reward == "sr"
+    num_envs = 2 * args.num_pairs if sr else args.num_pairs
+    env = TransformedEnv(PointMazeEnv(maze, num_envs=num_envs, max_steps=50, device=args.device, seed=args.seed),
+                         artifact.skill_prior(seed=args.seed, device=args.device))
+    reward = make_edl_reward(args.reward, artifact.vqvae).to(args.device)
+    layers = args.hidden_layers or (len(SR_HIDDEN_SIZES) if sr else 2)
+    hidden = (128,) * layers
+    code_size = artifact.vqvae.code_size
+    actor = make_beta_actor(2, code_size, hidden, device=args.device)
+    critic_keys = ("observation", "skill", "antigoal") if sr else ("observation", "skill")
+    critic = make_value_critic(2 + code_size + (2 if sr else 0), hidden, in_keys=critic_keys, device=args.device)
+    source = SiblingRivalry(env, reward, epsilon=args.sr_epsilon, seed=args.seed) if sr else None
+    return env, reward, actor, critic, source
+
+
+class EDLEvaluator:
+    """Per-epoch evaluation: coverage of R rollouts per used skill from the start cell's centre, and the return.
+
+    The return is the reference's ``cumulative_rew``: for sr, a0's return over 20 fresh sibling pairs; else
+    the mean intrinsic return of the skill rollouts.
+    """
+
+    def __init__(self, args, maze, artifact, env, reward):
+        self.coverage = SkillEvaluator(env, None if args.reward == "sr" else reward,
+                                       rollouts_per_skill=args.eval_rollouts, start_state="center", seed=args.seed)
+        self.skill_ids = artifact.used_codes
+        self.pairs = None
+        if args.reward == "sr":
+            eval_env = TransformedEnv(PointMazeEnv(maze, num_envs=2 * args.eval_rollouts, device=args.device,
+                                                   seed=args.seed + 1),
+                                      artifact.skill_prior(seed=args.seed + 1, device=args.device))
+            self.pairs = SiblingRivalry(eval_env, reward, epsilon=args.sr_epsilon, seed=args.seed + 1)
+
+    def __call__(self, actor, epoch: int) -> dict:
+        metrics = self.coverage(actor, epoch)
+        if self.pairs is not None:
+            stats = self.pairs.evaluate(actor)
+            metrics.update(stats, eval_return=stats["sr_a0_return"])
+        return metrics
+
+
+def learn_config(args, source) -> LearnConfig:
+    overrides = source.learn_overrides if source is not None else {}
+    return LearnConfig(epochs=args.epochs, updates_per_epoch=args.updates_per_epoch, num_envs=args.num_pairs,
+                       seed=args.seed, progress=not args.no_progress, **overrides)
+
+
+def evaluate(args, maze, artifact, env, reward, actor, run: RunDir) -> dict:
+    """Stage 4. Rollouts from the start cell's centre, coverage and the figures."""
+    rollouts = rollout_skills(actor, env, rollouts_per_skill=args.eval_rollouts, skill_ids=artifact.used_codes,
+                              start_state="center", seed=args.seed, keep_data=False)
+    metrics = {"cell_coverage": rollouts.coverage(maze), "final_spread": rollouts.final_spread().tolist(),
+               "dead_codes": artifact.dead_codes}
+    if maze.name in ("bottleneck", "square_bottleneck"):  # the start room is x, y < 4.5 (edl_reference §2.5)
+        outside = skills_outside(rollouts.positions, lambda s: (s[:, 0] < 4.5) & (s[:, 1] < 4.5))
+        metrics["skills_outside_start_room"] = int(outside.sum())
+    save_figure(plot_skills(maze, rollouts.positions), run / "skills.png")
+    centroids = artifact.centroids().to(args.device)
+    landscape = plot_reward_landscapes(maze, lambda s, k: -(s.to(centroids) - centroids[k]).pow(2).sum(-1),
+                                       artifact.num_codes)
+    save_figure(landscape, run / "reward_landscapes.png")
+    per_epoch = run.read_metrics().get("per_epoch", {})
+    keys = [k for k in ("eval_return", "cell_coverage", "train_return", "sr_success", "sr_dist_to_goal",
+                        "loss_critic") if per_epoch.get(k)]
+    if keys:
+        save_figure(plot_curves(per_epoch, keys, x_key="epoch" if "epoch" in per_epoch else None), run / "curves.png")
+    return metrics
+
+
+def run(args) -> dict:
+    torch.set_num_threads(1)
+    maze = get_maze(args.maze, device=args.device)
+    out = args.out or f"runs/edl_{args.reward}_{maze.name}_s{args.seed}"
+    run_dir = RunDir(out)
+    run_dir.save_config({**run_dir.read_config(), "recipe": vars(args)})
+    times = {}
+
+    # 1. Explore -------------------------------------------------------------------------------------
+    tic = time.perf_counter()
+    if run_dir.stage_done("explore"):
+        states = load_states(run_dir / "explore")
+    else:
+        states = explore_states(args, maze, run_dir)
+        save_states(states, run_dir / "explore")
+        run_dir.mark_stage_done("explore", source=args.explore, num_states=int(states.shape[0]))
+    times["explore"] = time.perf_counter() - tic
+
+    # 2. Discover ------------------------------------------------------------------------------------
+    tic = time.perf_counter()
+    artifact = discover(states, DiscoverConfig(num_iterations=args.vqvae_iterations), run_dir=run_dir / "discover",
+                        device=args.device, seed=args.seed, maze=maze, progress=not args.no_progress)
+    run_dir.mark_stage_done("discover", **{k: v for k, v in artifact.summary().items() if k != "centroids"})
+    run_dir.update_metrics({"discover": artifact.summary()})
+    times["discover"] = time.perf_counter() - tic
+
+    # 3. Learn ---------------------------------------------------------------------------------------
+    tic = time.perf_counter()
+    env, reward, actor, critic, source = build_learner(args, maze, artifact)
+    config = learn_config(args, source)
+    completion = lambda batch: reward.distance(batch[:, -1]).squeeze(-1) <= SUCCESS_RADIUS  # noqa: E731
+    result = learn(env, actor, critic, config, reward=None if source is not None else reward, model_loss=None,
+                   source=source, evaluator=EDLEvaluator(args, maze, artifact, env, reward),
+                   completion_fn=completion if source is None and hasattr(reward, "distance") else None,
+                   run_dir=run_dir, device=args.device)
+    result.save(run_dir / "policy")
+    run_dir.mark_stage_done("learn", epochs=len(result.history))
+    times["learn"] = time.perf_counter() - tic
+
+    # 4. Evaluate ------------------------------------------------------------------------------------
+    tic = time.perf_counter()
+    final = evaluate(args, maze, artifact, env, reward, actor, run_dir)
+    times["evaluate"] = time.perf_counter() - tic
+    final["stage_time_s"] = times
+    final["learn_s_per_epoch"] = (sum(r.get("epoch_time", 0.0) for r in result.history) / len(result.history)
+                                  if result.history else None)
+    run_dir.update_metrics({"final": final})
+    run_dir.mark_stage_done("evaluate", cell_coverage=final["cell_coverage"])
+    print(f"{out}: cell_coverage={final['cell_coverage']:.2f} "
+          + (f"skills_outside_start_room={final['skills_outside_start_room']} " if "skills_outside_start_room" in final else "")
+          + f"eval_return={result.final.get('eval_return', float('nan')):.1f}  "
+          + " ".join(f"{k}={v:.0f}s" for k, v in times.items()), file=sys.stderr)
+    return final
+
+
+def main(argv=None) -> dict:
+    return run(build_parser().parse_args(argv))
+
+
+if __name__ == "__main__":
+    main()
