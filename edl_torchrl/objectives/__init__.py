@@ -1,5 +1,14 @@
 """LossModules TorchRL lacks (skill-model losses, ...)."""
 from edl_torchrl.objectives.mi import DiscriminatorLoss, SkillModelLoss
+from edl_torchrl.objectives.sibling_rivalry import SR_HIDDEN_SIZES, SiblingOutcome, SiblingRivalry, sibling_outcome
 from edl_torchrl.objectives.vqvae import VQVAELoss
 
-__all__ = ["DiscriminatorLoss", "SkillModelLoss", "VQVAELoss"]
+__all__ = [
+    "DiscriminatorLoss",
+    "SkillModelLoss",
+    "VQVAELoss",
+    "SiblingRivalry",
+    "SiblingOutcome",
+    "sibling_outcome",
+    "SR_HIDDEN_SIZES",
+]
