@@ -1,0 +1,27 @@
+"""Stages: plain functions taking components and a dataclass config, returning an artifact with save/load."""
+from edl_torchrl.stages.discover import DiscoverArtifact, DiscoverConfig, as_states, discover
+from edl_torchrl.stages.learn import (
+    BatchSource,
+    CollectorSource,
+    LearnConfig,
+    LearnResult,
+    SkillEvaluator,
+    learn,
+    make_ppo_loss,
+    sample_task_goals,
+)
+
+__all__ = [
+    "BatchSource",
+    "CollectorSource",
+    "LearnConfig",
+    "LearnResult",
+    "SkillEvaluator",
+    "learn",
+    "make_ppo_loss",
+    "sample_task_goals",
+    "DiscoverArtifact",
+    "DiscoverConfig",
+    "as_states",
+    "discover",
+]

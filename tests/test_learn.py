@@ -1,0 +1,159 @@
+"""The PPO learn stage at tiny budgets on the square maze: learning happens, resume, pluggable pieces."""
+import json
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs import TransformedEnv
+from torchrl.objectives import A2CLoss
+
+from edl_torchrl.envs import PointMazeEnv, get_maze
+from edl_torchrl.modules import GaussianSkillModel, SkillDiscriminator, make_beta_actor, make_value_critic
+from edl_torchrl.rewards import ForwardMIReward, ReverseMIReward
+from edl_torchrl.stages import LearnConfig, LearnResult, learn, sample_task_goals
+from edl_torchrl.stages.learn import _apply_final_bootstrap
+from edl_torchrl.transforms import SkillPrior
+
+K = 4
+
+
+def tiny_config(**overrides):
+    base = dict(epochs=2, updates_per_epoch=6, num_envs=16, max_steps=50, num_minibatches=4, model_minibatches=4,
+                eval_rollouts_per_skill=2, progress=False, seed=0, logger="csv")
+    base.update(overrides)
+    return LearnConfig(**base)
+
+
+def build(config, trains_model=True, seed=0):
+    env = TransformedEnv(PointMazeEnv("square", num_envs=config.env_rows(trains_model), max_steps=config.max_steps,
+                                      seed=seed), SkillPrior(K, seed=seed))
+    torch.manual_seed(seed)
+    return env, make_beta_actor(2, K), make_value_critic(2 + K)
+
+
+def test_reverse_mi_learns_and_writes_run_dir(tmp_path):
+    config = tiny_config(epochs=4, updates_per_epoch=5, lr=1e-3)  # a larger lr to learn within 20 updates
+    env, actor, critic = build(config)
+    reward = ReverseMIReward(SkillDiscriminator(K), K)
+    result = learn(env, actor, critic, config, reward=reward, run_dir=tmp_path)
+    curve = result.per_epoch()
+    assert len(result.history) == 4
+    # the discriminator tells skills apart well above chance (1/K = 0.25) and the intrinsic return rises
+    assert curve["disc_accuracy"][-1] > 0.5, curve["disc_accuracy"]
+    assert curve["train_return"][-1] > curve["train_return"][0] + 10, curve["train_return"]
+    assert curve["eval_return"][-1] > curve["eval_return"][0] + 10, curve["eval_return"]
+    assert 0 < curve["cell_coverage"][-1] <= 1
+    assert curve["env_steps"] == [5 * 16 * 50 * e for e in (1, 2, 3, 4)]
+    assert curve["simulated_env_steps"][-1] == 2 * curve["env_steps"][-1]  # batch A + batch B
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["per_epoch"]["eval_return"] == curve["eval_return"]
+    assert metrics["final"]["epoch"] == 4
+    assert (tmp_path / "checkpoints" / "last.pt").exists()
+    assert list(tmp_path.rglob("*.csv")), "the CSV logger wrote nothing"
+    config_json = json.loads((tmp_path / "config.json").read_text())
+    assert config_json["learn"]["epochs"] == 4
+
+
+def test_resume_continues_from_checkpoint(tmp_path):
+    config = tiny_config(epochs=1, updates_per_epoch=2, eval_every=0)
+    env, actor, critic = build(config)
+    reward = ReverseMIReward(SkillDiscriminator(K), K)
+    first = learn(env, actor, critic, config, reward=reward, run_dir=tmp_path)
+    config2 = tiny_config(epochs=2, updates_per_epoch=2, eval_every=0)
+    env2, actor2, critic2 = build(config2, seed=1)
+    reward2 = ReverseMIReward(SkillDiscriminator(K), K)
+    second = learn(env2, actor2, critic2, config2, reward=reward2, run_dir=tmp_path)
+    assert len(second.history) == 2
+    assert second.history[0] == first.history[0]
+    assert second.history[1]["env_steps"] == 2 * first.history[0]["env_steps"]
+    before = [p.clone() for p in actor2.parameters()]
+    fresh_actor = make_beta_actor(2, K)
+    done_again = learn(env2, fresh_actor, critic2, config2, reward=reward2, run_dir=tmp_path)
+    assert len(done_again.history) == 2  # nothing left to do, but the checkpoint's weights were loaded
+    assert all(torch.equal(a, b) for a, b in zip(before, fresh_actor.parameters()))
+
+
+def test_forward_mi_single_batch_with_a2c_and_result_round_trip(tmp_path):
+    config = tiny_config(epochs=2, two_batch=False, eval_every=2)
+    env, actor, critic = build(config)
+    assert env.batch_size == (16,)
+    reward = ForwardMIReward(GaussianSkillModel(K), K)
+
+    def a2c(actor_, critic_, cfg):
+        return A2CLoss(actor_, critic_, entropy_coeff=cfg.entropy_coeff / 2, critic_coeff=cfg.critic_coeff,
+                       loss_critic_type="l2", functional=False)
+
+    result = learn(env, actor, critic, config, reward=reward, loss_module=a2c)
+    curve = result.per_epoch()
+    assert curve["simulated_env_steps"] == curve["env_steps"]
+    assert curve["model_loss"][-1] < curve["model_loss"][0]
+    assert "eval_return" in result.history[1] and "eval_return" not in result.history[0]
+    result.save(tmp_path)
+    actor2, critic2 = make_beta_actor(2, K), make_value_critic(2 + K)
+    loaded = LearnResult.load(tmp_path, actor2, critic2)
+    assert loaded.history == result.history
+    assert all(torch.equal(a, b) for a, b in zip(actor.parameters(), actor2.parameters()))
+
+
+class EpisodeSource:
+    """A custom batch source with its own rewards (as Sibling Rivalry): reward -y (go down the left column)."""
+
+    rewards_included = True
+
+    def __init__(self, env):
+        self.env = env
+
+    def collect(self, policy):
+        data = self.env.rollout(self.env.base_env.max_steps, policy, break_when_any_done=False)
+        data["next", "reward"] = -data["next", "observation"][..., 1:]
+        return data
+
+
+def test_custom_source_with_own_rewards_and_no_final_bootstrap():
+    config = tiny_config(epochs=2, gamma=1.0, final_bootstrap="never", eval_every=0)
+    env, actor, critic = build(config, trains_model=False)
+    result = learn(env, actor, critic, config, source=EpisodeSource(env), model_loss=None)
+    curve = result.per_epoch()
+    assert curve["train_return"][-1] > curve["train_return"][0] + 5, curve["train_return"]
+
+
+def test_final_bootstrap_switches():
+    maze = get_maze("square")
+    batch = TensorDict({"next": TensorDict(
+        observation=torch.zeros(3, 5, 2), terminated=torch.zeros(3, 5, 1, dtype=torch.bool),
+        done=torch.zeros(3, 5, 1, dtype=torch.bool), batch_size=[3, 5])}, batch_size=[3, 5])
+    batch["next", "observation"][0, -1] = torch.tensor([4.0, -0.5])  # the centre of goal cells (4, 0)/(4, -1)
+    gen = torch.Generator().manual_seed(0)
+    always = batch.clone()
+    _apply_final_bootstrap(always, tiny_config(final_bootstrap="always"), None, maze, gen)
+    assert not always["next", "terminated"].any()
+    never = batch.clone()
+    _apply_final_bootstrap(never, tiny_config(final_bootstrap="never"), None, maze, gen)
+    assert never["next", "terminated"][:, -1].all() and not never["next", "terminated"][:, :-1].any()
+    custom = batch.clone()
+    _apply_final_bootstrap(custom, tiny_config(), lambda b: torch.tensor([False, True, False]), maze, gen)
+    assert custom["next", "terminated"][:, -1, 0].tolist() == [False, True, False]
+    goals = sample_task_goals(maze, 1000, generator=gen)
+    assert (maze.cell_index(goals) >= 0).all()
+    cells = {tuple(c) for c in torch.round(goals).tolist()}
+    assert cells == {(4.0, 0.0), (4.0, -1.0)}
+    assert ((goals - torch.round(goals)).abs() <= 0.5 - 0.175 + 1e-6).all()
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="final_bootstrap"):
+        LearnConfig(final_bootstrap="sometimes")
+    with pytest.raises(ValueError, match="epochs"):
+        LearnConfig(epochs=0)
+    with pytest.raises(ValueError, match="minibatch_sampler"):
+        LearnConfig(minibatch_sampler="random")
+    config = tiny_config()
+    env, actor, critic = build(config)
+    with pytest.raises(ValueError, match="reward"):
+        learn(env, actor, critic, config)
+    with pytest.raises(TypeError, match="LossModule"):
+        learn(env, actor, critic, config, reward=ReverseMIReward(SkillDiscriminator(K), K), loss_module=42)
+    wrong = TransformedEnv(PointMazeEnv("square", num_envs=7, max_steps=50), SkillPrior(K))
+    with pytest.raises(ValueError, match="batch_size"):
+        learn(wrong, actor, critic, config, reward=ReverseMIReward(SkillDiscriminator(K), K))
