@@ -125,7 +125,14 @@ class EDLEvaluator:
     def __call__(self, actor, epoch: int) -> dict:
         metrics = self.coverage(actor, epoch)
         if self.pairs is not None:
-            stats = self.pairs.evaluate(actor)
+            seed = self.coverage.seed + 1 + 1000 * epoch  # per-epoch seeds: identical after a resume
+            self.pairs.generator.manual_seed(seed)
+            self.pairs.prior.set_seed(seed)
+            self.pairs.env.set_seed(seed)
+            device = torch.device(self.pairs.env.device)
+            with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
+                torch.manual_seed(seed)
+                stats = self.pairs.evaluate(actor)
             metrics.update(stats, eval_return=stats["sr_a0_return"])
         return metrics
 
@@ -186,6 +193,7 @@ def run(args) -> dict:
 
     # 3. Learn ---------------------------------------------------------------------------------------
     tic = time.perf_counter()
+    torch.manual_seed(args.seed)  # network initialisation
     env, reward, actor, critic, source = build_learner(args, maze, artifact)
     config = learn_config(args, source)
     completion = lambda batch: reward.distance(batch[:, -1]).squeeze(-1) <= SUCCESS_RADIUS  # noqa: E731

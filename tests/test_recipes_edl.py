@@ -1,0 +1,76 @@
+"""EDL recipes end to end at a tiny budget, and resume after an interruption."""
+import json
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+RECIPES = Path(__file__).resolve().parents[1] / "recipes"
+sys.path.insert(0, str(RECIPES))
+import edl as edl_recipe  # noqa: E402
+import edl_bottleneck  # noqa: E402
+
+TINY = ["--epochs", "2", "--updates-per-epoch", "2", "--num-pairs", "4", "--vqvae-iterations", "300",
+        "--num-samples", "512", "--eval-rollouts", "2", "--no-progress"]
+
+
+def _metrics(out):
+    return json.loads((Path(out) / "metrics.json").read_text())
+
+
+def test_edl_bottleneck_end_to_end(tmp_path):
+    out = tmp_path / "bn"
+    final = edl_bottleneck.main([*TINY, "--vqvae-iterations", "1500", "--out", str(out), "--seed", "1"])
+    for name in ("config.json", "metrics.json", "stages.json", "skills.png", "reward_landscapes.png", "curves.png",
+                 "discover/vqvae.pt", "discover/centroids.png", "discover/partition.png", "discover/loss.json",
+                 "policy/learn.pt", "checkpoints/last.pt"):
+        assert (out / name).exists(), name
+    metrics = _metrics(out)
+    per_epoch = metrics["per_epoch"]
+    assert per_epoch["epoch"] == [1, 2] and len(per_epoch["cell_coverage"]) == 2
+    assert len(per_epoch["eval_return"]) == 2 and len(per_epoch["sr_success"]) == 2
+    assert 0 < final["cell_coverage"] <= 1 and metrics["final"]["cell_coverage"] == final["cell_coverage"]
+    assert "skills_outside_start_room" in final
+    # the VQ-VAE learned: past the early spike (as the reference's curve) its loss falls below the start
+    loss = json.loads((out / "discover" / "loss.json").read_text())["loss"]
+    assert len(loss) == 1500 and sum(loss[-30:]) / 30 < 0.75 * sum(loss[:30]) / 30
+    assert all(torch.isfinite(torch.tensor(per_epoch["loss_critic"])))
+    config = json.loads((out / "config.json").read_text())
+    assert config["recipe"]["maze"] == "bottleneck" and config["learn"]["gamma"] == 1.0
+
+
+def test_edl_dense_recipe_other_maze(tmp_path):
+    out = tmp_path / "dense"
+    final = edl_recipe.main([*TINY, "--maze", "corridor", "--reward", "dense", "--out", str(out)])
+    config = json.loads((out / "config.json").read_text())
+    assert config["learn"]["gamma"] == 0.99 and config["learn"]["final_bootstrap"] == "task_goal"
+    assert 0 < final["cell_coverage"] <= 1
+    with pytest.raises(SystemExit):
+        edl_recipe.main(["--reward", "nope"])
+
+
+def test_resume_after_interruption_loses_nothing(tmp_path, monkeypatch):
+    straight = tmp_path / "straight"
+    edl_recipe.main([*TINY, "--out", str(straight)])
+
+    interrupted = tmp_path / "interrupted"
+    original = edl_recipe.EDLEvaluator.__call__
+
+    def crash_in_second_epoch(self, actor, epoch):
+        if epoch == 1:
+            raise KeyboardInterrupt
+        return original(self, actor, epoch)
+
+    monkeypatch.setattr(edl_recipe.EDLEvaluator, "__call__", crash_in_second_epoch)
+    with pytest.raises(KeyboardInterrupt):
+        edl_recipe.main([*TINY, "--out", str(interrupted)])
+    stages = json.loads((interrupted / "stages.json").read_text())
+    assert "discover" in stages and "learn" not in stages
+    monkeypatch.setattr(edl_recipe.EDLEvaluator, "__call__", original)
+    edl_recipe.main([*TINY, "--out", str(interrupted)])
+
+    a, b = _metrics(straight)["per_epoch"], _metrics(interrupted)["per_epoch"]
+    for key in ("epoch", "env_steps", "train_return", "loss_critic", "eval_return", "cell_coverage"):
+        assert a[key] == pytest.approx(b[key]), key
+    assert _metrics(straight)["final"]["cell_coverage"] == _metrics(interrupted)["final"]["cell_coverage"]
