@@ -253,7 +253,9 @@ class CollectorSource:
 def make_ppo_loss(actor: nn.Module, critic: nn.Module, config: LearnConfig, *, action_dim: int = 2) -> LossModule:
     """``ClipPPOLoss`` with the reference's settings (§5): clip 0.2, l2 critic x 0.5, entropy per action dim.
 
-    ``normalize_advantage=False`` because the stage normalises once per batch, as the reference.
+    ``normalize_advantage=False`` because the stage normalises once per batch, as the reference;
+    ``functional=False`` and ``log_explained_variance=False`` cut per-minibatch overhead (the stage's PPO
+    minibatch step is its hot loop: 2000 per epoch).
     """
     return ClipPPOLoss(
         actor, critic,
@@ -263,6 +265,7 @@ def make_ppo_loss(actor: nn.Module, critic: nn.Module, config: LearnConfig, *, a
         loss_critic_type="l2",
         normalize_advantage=False,
         functional=False,
+        log_explained_variance=False,
     )
 
 
