@@ -23,7 +23,8 @@ from typing import Any, Callable
 import torch
 from tensordict import TensorDict
 
-__all__ = ["explore_oracle", "save_states", "load_states", "SMMConfig", "SMMArtifact", "explore_smm"]
+__all__ = ["explore_oracle", "explore_random", "save_states", "load_states", "SMMConfig", "SMMArtifact",
+           "explore_smm", "make_smm_replay_buffers"]
 
 
 def explore_oracle(
@@ -59,13 +60,20 @@ def save_states(states: TensorDict, path: str | Path) -> Path:
         raise TypeError(f"states must be a TensorDict, got {type(states).__name__}")
     if "observation" not in states.keys():
         raise ValueError(f"states must hold an 'observation' entry, got keys {list(states.keys())}")
-    path = Path(path)
-    if path.exists():
-        import shutil
+    import shutil
 
-        shutil.rmtree(path)
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    states.detach().to("cpu").memmap(prefix=path)
+    tmp, old = path.with_name(f".{path.name}.tmp"), path.with_name(f".{path.name}.old")
+    for leftover in (tmp, old):
+        if leftover.exists():
+            shutil.rmtree(leftover)
+    states.detach().to("cpu").memmap(prefix=tmp)  # write aside, then swap: a crash keeps the old artifact
+    if path.exists():
+        path.rename(old)
+    tmp.rename(path)
+    if old.exists():
+        shutil.rmtree(old)
     return path
 
 
@@ -81,6 +89,7 @@ def load_states(path: str | Path, device: torch.device | str = "cpu") -> TensorD
 # State Marginal Matching (edl_reference.md §4.3, §6, §8.2)
 # --------------------------------------------------------------------------------------------------------
 _REWARD_MODES = ("recompute", "frozen")
+_SAC_LOSSES = ("fused", "torchrl")
 _MAZE_DEFAULTS = {  # the reference's examples/{square,tree}_maze/smm.json
     "square": {"alpha": 1.0, "nu_density": 0.05, "states_epoch": 50},
     "tree": {"alpha": 0.1, "nu_density": 1.0, "states_epoch": 5},
@@ -125,12 +134,16 @@ class SMMConfig:
     reward_mode: str = "recompute"           # "recompute": at sample time with the current models;
     #                                          "frozen": once at collection (the reference, §11.9)
     qvalue_loss: str = "l2"                  # the reference's squared error
+    sac_loss: str = "fused"                  # "fused": FusedSACLoss (SACLoss's maths in fused tensor ops,
+    #                                          ~3x faster on CPU); "torchrl": torchrl.objectives.SACLoss
     save_states_every: int = 5               # save_buffer_freq
     states_epoch: int | None = None          # which saved buffer the Discover stage reads (None: last)
 
     def __post_init__(self) -> None:
         if self.reward_mode not in _REWARD_MODES:
             raise ValueError(f"reward_mode must be one of {_REWARD_MODES}, got {self.reward_mode!r}")
+        if self.sac_loss not in _SAC_LOSSES:
+            raise ValueError(f"sac_loss must be one of {_SAC_LOSSES}, got {self.sac_loss!r}")
         for name in ("num_skills", "epochs", "steps_per_epoch", "batch_size", "num_envs", "max_episode_steps"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -170,8 +183,7 @@ class SMMArtifact:
     config: SMMConfig
     metrics: list[dict] = field(default_factory=list)
     snapshots: dict[int, Any] = field(default_factory=dict)   # epoch -> Path (on disk) or TensorDict
-    actor: Any = None
-    qvalue: Any = None
+    actor: Any = None            # the mixture policy (ProbabilisticActor); critics live in the checkpoint
     discriminator: Any = None
     density: Any = None
     run_dir: Path | None = None
@@ -206,7 +218,7 @@ class SMMArtifact:
             if not (isinstance(snapshot, (str, Path)) and Path(snapshot).resolve() == target.resolve()):
                 save_states(self.states(epoch), target)
             index[str(epoch)] = str(target.relative_to(path))
-        modules = {name: getattr(self, name).state_dict() for name in ("actor", "qvalue", "discriminator", "density")
+        modules = {name: getattr(self, name).state_dict() for name in ("actor", "discriminator", "density")
                    if getattr(self, name) is not None}
         torch.save(modules, path / "smm_modules.pt")
         with open(path / "smm_artifact.json", "w") as f:
@@ -250,6 +262,12 @@ _STORED_KEYS = ("observation", "skill", "skill_id", "action",
                 ("next", "reward"), ("next", "done"), ("next", "terminated"), ("next", "truncated"))
 
 
+def _adam(params, lr: float, eps: float, device) -> torch.optim.Adam:
+    """Adam, with the fused kernel where PyTorch has one (CPU, CUDA): ~2.5x faster steps on small nets."""
+    fused = torch.device(device).type in ("cpu", "cuda")
+    return torch.optim.Adam(params, lr=lr, eps=eps, fused=fused or None)
+
+
 class _SMMLearner(torch.nn.Module):
     """The update side of SMM: models, losses, optimizers and one cycle's updates (aux + SAC)."""
 
@@ -258,29 +276,34 @@ class _SMMLearner(torch.nn.Module):
         from torchrl.objectives import SACLoss, SoftUpdate
 
         from edl_torchrl.objectives.mi import DiscriminatorLoss
-        from edl_torchrl.objectives.smm import VAELoss
+        from edl_torchrl.objectives.smm import FusedSACLoss, VAELoss
         from edl_torchrl.rewards.smm import SMMReward
 
         self.config = config
         modules = _build_smm_modules(config, device)
-        self.actor, self.qvalue = modules["actor"], modules["qvalue"]
+        self.actor = modules["actor"]
+        # SACLoss keeps its own (expanded, twin) copies of the critic's parameters: the trained critics are
+        # ``sac_loss.qvalue_network_params``, not this template module's weights
+        qvalue_template = modules["qvalue"]
         self.discriminator, self.density = modules["discriminator"], modules["density"]
         self.reward = SMMReward(self.discriminator, self.density, config.num_skills,
                                 nu_discriminator=config.nu_discriminator, nu_density=config.nu_density)
         # TorchRL's SAC v2 (twin Q, no V network), fixed temperature. See explore_smm's docstring for how it
         # differs from the reference's V-network SAC.
-        self.sac_loss = SACLoss(self.actor, self.qvalue, num_qvalue_nets=2, alpha_init=config.alpha,
+        loss_class = FusedSACLoss if config.sac_loss == "fused" else SACLoss
+        self.sac_loss = loss_class(self.actor, qvalue_template, num_qvalue_nets=2, alpha_init=config.alpha,
                                 fixed_alpha=True, loss_function=config.qvalue_loss, delay_qvalue=True)
         self.sac_loss.make_value_estimator(gamma=config.gamma)
+        _ = self.sac_loss.target_entropy  # registers its lazily created buffer, so state_dicts always match
         self.target_updater = SoftUpdate(self.sac_loss, tau=config.tau)
         self.discriminator_loss = DiscriminatorLoss(self.discriminator, coeff=config.discriminator_coeff)
         self.vae_loss = VAELoss(self.density, beta=config.vae_beta, coeff=config.density_coeff)
         sac_params = [p for p in self.sac_loss.parameters() if p.requires_grad]
-        self.sac_optim = torch.optim.Adam(sac_params, lr=config.lr, eps=config.adam_eps, foreach=True)
-        self.aux_optim = torch.optim.Adam(
+        self.sac_optim = _adam(sac_params, lr=config.lr, eps=config.adam_eps, device=device)
+        self.aux_optim = _adam(
             [{"params": list(self.discriminator.parameters()), "lr": config.discriminator_lr},
              {"params": list(self.density.parameters()), "lr": config.density_lr}],
-            eps=config.adam_eps, foreach=True)
+            lr=config.discriminator_lr, eps=config.adam_eps, device=device)
         self._stats: dict[str, torch.Tensor] = {}
         self._count = 0
 
@@ -319,6 +342,64 @@ class _SMMLearner(torch.nn.Module):
         stats["updates"] = self._count
         self._stats, self._count = {}, 0
         return stats
+
+
+def make_smm_replay_buffers(reward, capacity: int, batch_size: int = 128, reward_mode: str = "recompute",
+                            device: torch.device | str = "cpu"):
+    """The SMM replay buffers: ``(sac_replay, aux_replay)``, two TorchRL buffers over one ``LazyTensorStorage``.
+
+    ``sac_replay`` samples SAC minibatches; with ``reward_mode="recompute"`` its ``IntrinsicReward(reward)``
+    transform writes ``("next", "reward")`` on every sample with the reward models as they are at that
+    moment (the storage is never modified). With ``"frozen"`` it returns the stored rewards, which the
+    caller computes once at collection (the reference, §11.9). ``aux_replay`` samples the discriminator /
+    VAE minibatches from the same storage without computing rewards. Sampling is uniform with replacement
+    (the reference draws each minibatch without replacement; indistinguishable at these buffer sizes).
+    """
+    from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
+
+    from edl_torchrl.transforms import IntrinsicReward
+
+    if reward_mode not in _REWARD_MODES:
+        raise ValueError(f"reward_mode must be one of {_REWARD_MODES}, got {reward_mode!r}")
+    storage = LazyTensorStorage(capacity, device=device)
+    transform = IntrinsicReward(reward, extrinsic_key=None) if reward_mode == "recompute" else None
+    sac_replay = TensorDictReplayBuffer(storage=storage, sampler=RandomSampler(), batch_size=batch_size,
+                                        transform=transform)
+    aux_replay = TensorDictReplayBuffer(storage=storage, sampler=RandomSampler(), batch_size=batch_size)
+    return sac_replay, aux_replay
+
+
+def explore_random(maze, num_steps: int, num_envs: int | None = None, max_episode_steps: int = 50,
+                   device: torch.device | str = "cpu", seed: int = 0) -> TensorDict:
+    """States visited by a uniformly random policy (actions U[-0.95, 0.95]^2) in ``num_steps`` env steps.
+
+    The baseline SMM is compared with (same step budget), and Appendix D's "random policy" states.
+    Whole episodes from the start cell: ``num_steps`` must be a multiple of ``num_envs * max_episode_steps``
+    (``num_envs`` defaults to all episodes at once). Returns ``TensorDict(observation=[num_steps, 2])`` of
+    next states s′, as the SMM snapshots.
+    """
+    from edl_torchrl.envs import PointMazeEnv
+
+    if num_envs is None:
+        num_envs = max(num_steps // max_episode_steps, 1)
+    episodes, rest = divmod(num_steps, num_envs * max_episode_steps)
+    if rest or episodes < 1:
+        raise ValueError(f"num_steps ({num_steps}) must be a positive multiple of num_envs * max_episode_steps "
+                         f"({num_envs * max_episode_steps})")
+    env = PointMazeEnv(maze, num_envs=num_envs, max_steps=max_episode_steps, device=device, seed=seed)
+    generator = torch.Generator(device=env.device).manual_seed(seed)
+    low, high = env.action_spec.space.low, env.action_spec.space.high  # [num_envs, 2]
+
+    def random_policy(td):
+        u = torch.rand(low.shape, generator=generator, device=env.device)
+        return td.set("action", low + (high - low) * u)
+
+    states = []
+    for _ in range(episodes):
+        rollout = env.rollout(max_episode_steps, random_policy, break_when_any_done=False)
+        states.append(rollout.get(("next", "observation")).reshape(-1, 2))
+    observation = torch.cat(states)
+    return TensorDict(observation=observation, batch_size=[observation.shape[0]], device=env.device)
 
 
 def _make_smm_env(maze, config: SMMConfig, device, seed: int):
@@ -371,7 +452,7 @@ def explore_smm(
 
     Args:
         maze: a maze name or ``Maze``.
-        config: :class:`SMMConfig` (default: the reference's square-maze values).
+        config: :class:`SMMConfig` (default: ``SMMConfig.for_maze(maze.name)``, the reference's values).
         run_dir: output folder (``RunDir`` or path). When given: states snapshots under
             ``states/epoch_XXXX`` every ``save_states_every`` epochs, ``checkpoint.pt`` every epoch (resume),
             ``metrics.json`` with per-epoch lists, ``smm_artifact.json`` / ``smm_modules.pt``.
@@ -382,30 +463,30 @@ def explore_smm(
         progress: print a progress line.
     """
     from torchrl.collectors import Collector
-    from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
+    from torchrl.envs.utils import ExplorationType
 
     from edl_torchrl.eval.metrics import cell_coverage, max_state_entropy, state_entropy
     from edl_torchrl.transforms import IntrinsicReward
     from edl_torchrl.utils import Progress, RunDir, SectionTimer, load_checkpoint, log_scalars, save_checkpoint
 
-    config = config if config is not None else SMMConfig()
-    if not isinstance(config, SMMConfig):
-        raise TypeError(f"config must be an SMMConfig, got {type(config).__name__}")
-    device = torch.device(device)
     if isinstance(maze, str):
         from edl_torchrl.envs import get_maze
 
         maze = get_maze(maze)
+    config = config if config is not None else SMMConfig.for_maze(getattr(maze, "name", "square"))
+    if not isinstance(config, SMMConfig):
+        raise TypeError(f"config must be an SMMConfig, got {type(config).__name__}")
+    device = torch.device(device)
     torch.manual_seed(seed)
     run = RunDir(run_dir) if run_dir is not None else None
 
     learner = _SMMLearner(config, device)
     reward_transform = IntrinsicReward(learner.reward, extrinsic_key=None)
-    storage = LazyTensorStorage(config.total_steps, device=device)
-    replay = TensorDictReplayBuffer(storage=storage, sampler=RandomSampler(), batch_size=config.batch_size,
-                                    transform=reward_transform if config.reward_mode == "recompute" else None)
+    replay, aux_replay = make_smm_replay_buffers(learner.reward, config.total_steps, config.batch_size,
+                                                 config.reward_mode, device)
+    storage = replay.storage
     artifact = SMMArtifact(config=config, run_dir=run.path if run is not None else None)
-    artifact.actor, artifact.qvalue = learner.actor, learner.qvalue
+    artifact.actor = learner.actor
     artifact.discriminator, artifact.density = learner.discriminator, learner.density
 
     start_epoch, env_seed = 0, seed
@@ -414,7 +495,7 @@ def explore_smm(
         stored = load_checkpoint(checkpoint_path, learner=learner, sac_optim=learner.sac_optim,
                                  aux_optim=learner.aux_optim, restore_global_rng=True)
         start_epoch = int(stored["epoch"])
-        replay.loads(run / "replay_buffer")
+        replay.extend(load_states(run / "replay_buffer", device)[: int(stored["buffer_size"])])
         artifact.metrics = list(stored["metrics"])
         artifact.snapshots = {int(e): run / p for e, p in stored["snapshots"].items()}
         env_seed = seed + 1000 * start_epoch  # fresh episodes after a resume, still deterministic
@@ -428,7 +509,8 @@ def explore_smm(
     if remaining > 0:
         env = _make_smm_env(maze, config, device, env_seed)
         collector = Collector(env, learner.actor, frames_per_batch=config.num_envs, total_frames=remaining,
-                              device=device, auto_register_policy_transforms=False)
+                              device=device, exploration_type=ExplorationType.RANDOM,
+                              auto_register_policy_transforms=False)
         updates_per_batch = config.num_envs * config.updates_per_step
         epoch, epoch_start = start_epoch, time.perf_counter()
         iterator = iter(collector)
@@ -443,7 +525,7 @@ def explore_smm(
             if len(replay) >= config.warmup_steps:
                 for _ in range(updates_per_batch):
                     with timer("aux_update"):
-                        learner.aux_update(replay.sample())
+                        learner.aux_update(aux_replay.sample())
                     with timer("sac_update"):
                         learner.sac_update(replay.sample())
             bar.update(batch.numel())
@@ -463,9 +545,10 @@ def explore_smm(
                             artifact.snapshots[epoch] = states
                     if run is not None:
                         run.append_epoch_metrics(metrics)
-                        replay.dumps(run / "replay_buffer")
+                        save_states(storage[: len(replay)], run / "replay_buffer")
                         save_checkpoint(checkpoint_path, learner=learner, sac_optim=learner.sac_optim,
                                         aux_optim=learner.aux_optim, epoch=epoch, metrics=artifact.metrics,
+                                        buffer_size=len(replay),
                                         snapshots={str(e): str(Path(p).relative_to(run.path))
                                                    for e, p in artifact.snapshots.items()})
                     log_scalars(logger, metrics, step=env_steps, prefix="train/")

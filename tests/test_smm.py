@@ -1,0 +1,240 @@
+"""SMM explore stage: mixture actor, FusedSACLoss == SACLoss, VAE loss, SMM reward, replay relabelling, runs."""
+import copy
+import math
+
+import pytest
+import torch
+import torch.nn.functional as F
+from tensordict import TensorDict
+from torchrl.objectives import SACLoss
+
+from edl_torchrl.modules.sac import SkillMixtureMLP, make_mixture_actor, make_q_critic
+from edl_torchrl.modules.vae import VAEDensity
+from edl_torchrl.objectives.smm import FusedSACLoss, VAELoss
+from edl_torchrl.rewards.smm import SMMReward
+from edl_torchrl.stages.explore import (
+    SMMArtifact,
+    SMMConfig,
+    explore_random,
+    explore_smm,
+    make_smm_replay_buffers,
+)
+
+K = 4
+
+
+def _transitions(n: int, seed: int = 0, terminated_fraction: float = 0.0) -> TensorDict:
+    g = torch.Generator().manual_seed(seed)
+    z = torch.randint(0, K, (n,), generator=g)
+    onehot = F.one_hot(z, K).float()
+    terminated = torch.rand(n, 1, generator=g) < terminated_fraction
+    return TensorDict({
+        "observation": torch.rand(n, 2, generator=g) * 4, "skill": onehot, "skill_id": z,
+        "action": torch.rand(n, 2, generator=g) * 1.9 - 0.95,
+        "next": {"observation": torch.rand(n, 2, generator=g) * 4, "skill": onehot, "skill_id": z,
+                 "reward": torch.randn(n, 1, generator=g), "done": terminated, "terminated": terminated},
+    }, batch_size=[n])
+
+
+# ------------------------------------------------------------------------------------------ networks
+def test_actor_actions_in_range_and_log_std_clamped():
+    actor = make_mixture_actor(K)
+    td = actor(_transitions(256).exclude("action"))
+    assert td["action"].abs().max() <= 0.95
+    assert td["action_log_prob"].shape == (256,)
+    assert td["scale"].min() >= math.exp(-20) and td["scale"].max() <= math.exp(2) + 1e-5
+
+
+def test_separate_policies_get_gradients_only_from_their_skill():
+    actor = make_mixture_actor(K, separate_policies=True)
+    td = _transitions(64).exclude("action")
+    td["skill_id"] = torch.full((64,), 1)
+    td["skill"] = F.one_hot(td["skill_id"], K).float()
+    actor(td)["action"].pow(2).sum().backward()
+    mixture = actor.module[0].module.net
+    assert isinstance(mixture, SkillMixtureMLP)
+    for weight in list(mixture.weights) + list(mixture.biases):
+        assert weight.grad[1].abs().sum() > 0
+        others = torch.cat([weight.grad[k].flatten() for k in (0, 2, 3)])
+        assert torch.equal(others, torch.zeros_like(others))
+
+
+def test_mixture_rows_use_their_own_head():
+    net = SkillMixtureMLP(2, 3, K, hidden=(8, 8))
+    x = torch.randn(5, 2)
+    skills = torch.tensor([0, 3, 1, 3, 2])
+    out = net(x, F.one_hot(skills, K).float())
+    for row, k in enumerate(skills.tolist()):
+        h = x[row]
+        for i, (w, b) in enumerate(zip(net.weights, net.biases)):
+            h = h @ w[k] + b[k, 0]
+            if i < len(net.weights) - 1:
+                h = torch.relu(h)
+        torch.testing.assert_close(out[row], h)
+    with pytest.raises(ValueError, match="one-hot"):
+        net(x, torch.zeros(5, 3))
+
+
+@pytest.mark.parametrize("separate", [True, False])
+def test_fused_sac_loss_matches_torchrl_sac_loss(separate):
+    torch.manual_seed(0)
+    actor, qvalue = make_mixture_actor(K, separate_policies=separate), make_q_critic(K)
+    reference = SACLoss(actor, qvalue, num_qvalue_nets=2, alpha_init=0.3, fixed_alpha=True, loss_function="l2")
+    reference.make_value_estimator(gamma=0.99)
+    fused = FusedSACLoss(copy.deepcopy(actor), copy.deepcopy(qvalue), num_qvalue_nets=2, alpha_init=0.3,
+                         fixed_alpha=True, loss_function="l2")
+    fused.make_value_estimator(gamma=0.99)
+    fused.load_state_dict(reference.state_dict())
+    with torch.no_grad():  # make the target critics differ from the online ones
+        for value in fused.target_qvalue_network_params.values(True, True):
+            value.add_(0.01)
+        for value in reference.target_qvalue_network_params.values(True, True):
+            value.add_(0.01)
+    batch = _transitions(64, terminated_fraction=0.3)
+    outputs = []
+    for loss in (reference, fused):
+        torch.manual_seed(1)
+        out = loss(batch.clone())
+        (out["loss_actor"] + out["loss_qvalue"]).backward()
+        outputs.append(out)
+    for key in ("loss_actor", "loss_qvalue", "entropy"):
+        torch.testing.assert_close(outputs[0][key], outputs[1][key], rtol=1e-5, atol=1e-5)
+    ref_grads = dict(reference.named_parameters())
+    for name, param in fused.named_parameters():
+        torch.testing.assert_close(param.grad, ref_grads[name].grad, rtol=1e-4, atol=1e-6, msg=name)
+
+
+def test_fused_sac_loss_rejects_unsupported_networks():
+    actor, qvalue = make_mixture_actor(K), make_q_critic(K)
+    with pytest.raises(ValueError, match="loss_function"):
+        FusedSACLoss(actor, qvalue, loss_function="l1")
+
+
+# ------------------------------------------------------------------------------------------ VAE / reward
+def test_vae_loss_formula():
+    torch.manual_seed(0)
+    vae = VAEDensity(2 + K, code_size=8, hidden=(16,))
+    batch = _transitions(32)
+    torch.manual_seed(3)
+    out = VAELoss(vae, beta=0.5)(batch)
+    x = torch.cat([batch["next", "observation"], batch["skill"]], -1)
+    mu, logvar = vae.encode(x)
+    torch.manual_seed(3)
+    reconstruction, _, _ = vae(x)
+    kl = (0.5 * (mu**2 + logvar.exp() - 1 - logvar)).sum(-1).mean()
+    recon = (x - reconstruction).pow(2).mean()
+    torch.testing.assert_close(out["loss_vae"], 0.5 * kl + recon)
+    torch.testing.assert_close(out["kl"], kl)
+    assert vae.novelty(x).shape == (32,)
+
+
+class _FixedLogits(torch.nn.Module):
+    def __init__(self, logits):
+        super().__init__()
+        self.logits = torch.nn.Parameter(torch.as_tensor(logits, dtype=torch.float32))
+
+    def forward(self, state):
+        return self.logits.expand(*state.shape[:-1], -1)
+
+
+class _FixedNovelty(VAEDensity):
+    def novelty(self, x):
+        return x[..., 0]  # the state's x coordinate
+
+
+def test_smm_reward_formula():
+    batch = _transitions(16)
+    logits = torch.tensor([0.0, 1.0, 2.0, 3.0])
+    reward = SMMReward(_FixedLogits(logits), _FixedNovelty(2 + K, 4, (4,)), K, nu_discriminator=2.0, nu_density=0.5)
+    expected = 2.0 * (torch.log_softmax(logits, -1)[batch["skill_id"]] + math.log(K)) \
+        + 0.5 * batch["next", "observation"][:, 0]
+    torch.testing.assert_close(reward(batch), expected.unsqueeze(-1))
+
+
+def test_recomputed_rewards_track_model_updates_and_frozen_ones_do_not():
+    batch = _transitions(64)
+    logits = _FixedLogits(torch.zeros(K))
+    reward = SMMReward(logits, _FixedNovelty(2 + K, 4, (4,)), K, nu_density=0.0)
+    for mode in ("recompute", "frozen"):
+        sac_replay, aux_replay = make_smm_replay_buffers(reward, 64, batch_size=64, reward_mode=mode)
+        stored = batch.clone()
+        sac_replay.extend(stored)
+        assert len(aux_replay) == 64  # one storage
+        with torch.no_grad():
+            logits.logits.zero_()
+        before = sac_replay.sample()
+        with torch.no_grad():
+            logits.logits.copy_(torch.tensor([5.0, 0.0, 0.0, 0.0]))  # "a model update"
+        after = sac_replay.sample()
+        if mode == "recompute":
+            torch.testing.assert_close(before["next", "reward"], torch.zeros(64, 1))  # uniform q_D: 0
+            expected = torch.log_softmax(logits.logits, -1)[after["skill_id"]] + math.log(K)
+            torch.testing.assert_close(after["next", "reward"], expected.detach().unsqueeze(-1))
+            # the storage keeps the collected rewards
+            torch.testing.assert_close(sac_replay.storage[:64]["next", "reward"], batch["next", "reward"])
+        else:
+            for sample in (before, after):  # the rewards stored at collection, whatever the model does
+                torch.testing.assert_close(sample["next", "reward"], batch["next", "reward"][sample["index"]])
+
+
+# ------------------------------------------------------------------------------------------ config / artifact
+def test_config_validation_and_maze_defaults():
+    with pytest.raises(ValueError, match="reward_mode"):
+        SMMConfig(reward_mode="sometimes")
+    with pytest.raises(ValueError, match="sac_loss"):
+        SMMConfig(sac_loss="mine")
+    with pytest.raises(ValueError, match="multiple of num_envs"):
+        SMMConfig(steps_per_epoch=1000, num_envs=3)
+    tree = SMMConfig.for_maze("tree")
+    assert (tree.alpha, tree.nu_density, tree.states_epoch) == (0.1, 1.0, 5)
+    square = SMMConfig.for_maze("square_a")
+    assert (square.alpha, square.nu_density, square.states_epoch) == (1.0, 0.05, None)
+
+
+# ------------------------------------------------------------------------------------------ end to end
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    """A tiny SMM run on the bottleneck maze (3 x 600 steps), interrupted after 2 epochs and resumed."""
+    run_dir = tmp_path_factory.mktemp("smm_run")
+    config = SMMConfig(epochs=2, steps_per_epoch=600, warmup_steps=300, num_envs=10, save_states_every=1)
+    explore_smm("bottleneck", config, run_dir=run_dir, seed=0, progress=False)
+    resumed = explore_smm("bottleneck", SMMConfig(**{**config.__dict__, "epochs": 3}), run_dir=run_dir, seed=0,
+                          progress=False)
+    return run_dir, resumed
+
+
+def test_smm_explores_more_than_a_random_policy(tiny_run):
+    from edl_torchrl.envs import get_maze
+    from edl_torchrl.eval.metrics import cell_coverage, state_entropy
+
+    _, artifact = tiny_run
+    maze = get_maze("bottleneck")
+    smm_states = artifact.states()["observation"]
+    random_states = explore_random("bottleneck", num_steps=smm_states.shape[0], seed=0)["observation"]
+    assert smm_states.shape == random_states.shape == (1800, 2)
+    smm_cov, random_cov = cell_coverage(smm_states, maze), cell_coverage(random_states, maze)
+    smm_h, random_h = state_entropy(smm_states, maze), state_entropy(random_states, maze)
+    assert smm_cov > random_cov + 0.05, (smm_cov, random_cov)
+    assert smm_h > random_h, (smm_h, random_h)
+
+
+def test_run_resumes_and_writes_its_artifacts(tiny_run):
+    run_dir, artifact = tiny_run
+    assert [m["epoch"] for m in artifact.metrics] == [1, 2, 3]
+    assert artifact.metrics[-1]["updates"] == 600 and artifact.metrics[0]["updates"] == 310
+    assert sorted(artifact.snapshots) == [1, 2, 3]
+    assert artifact.states(1).batch_size == torch.Size([600])
+    assert artifact.states(3).batch_size == torch.Size([1800])
+    # the buffer grows: each snapshot starts with the previous one
+    torch.testing.assert_close(artifact.states(3)["observation"][:600], artifact.states(1)["observation"])
+    loaded = SMMArtifact.load(run_dir)
+    assert loaded.config.epochs == 3 and len(loaded.metrics) == 3
+    torch.testing.assert_close(loaded.states()["observation"], artifact.states()["observation"])
+    assert loaded.states_path(2).exists()
+    with pytest.raises(ValueError, match="saved epochs"):
+        loaded.states(4)
+    td = artifact.states().exclude("skill_id")
+    actions = loaded.actor(td.set("skill", F.one_hot(artifact.states()["skill_id"], K).float()))["action"]
+    assert actions.abs().max() <= 0.95
+    per_epoch = __import__("json").loads((run_dir / "metrics.json").read_text())["per_epoch"]
+    assert len(per_epoch["cell_coverage"]) == 3 and per_epoch["discriminator_accuracy"][-1] > 1 / K
