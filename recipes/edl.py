@@ -34,7 +34,6 @@ from edl_torchrl.eval import (
     plot_skills,
     rollout_skills,
     save_figure,
-    skills_outside,
 )
 from edl_torchrl.modules import make_beta_actor, make_value_critic
 from edl_torchrl.objectives.sibling_rivalry import SR_EPSILON, SR_HIDDEN_SIZES, SiblingRivalry
@@ -45,6 +44,10 @@ from edl_torchrl.stages.learn import LearnConfig, LearnResult, SkillEvaluator, l
 from edl_torchrl.utils import RunDir
 
 EXPLORERS = ("oracle", "smm")
+START_ROOMS = {  # the bottleneck maze's start room is x, y < 4.5 (edl_reference §2.5)
+    "bottleneck": lambda s: (s[:, 0] < 4.5) & (s[:, 1] < 4.5),
+    "square_bottleneck": lambda s: (s[:, 0] < 4.5) & (s[:, 1] < 4.5),
+}
 
 
 def build_parser(description: str = __doc__, **defaults) -> argparse.ArgumentParser:
@@ -147,11 +150,10 @@ def evaluate(args, maze, artifact, env, reward, actor, run: RunDir) -> dict:
     """Stage 4. Rollouts from the start cell's centre, coverage and the figures."""
     rollouts = rollout_skills(actor, env, rollouts_per_skill=args.eval_rollouts, skill_ids=artifact.used_codes,
                               start_state="center", seed=args.seed, keep_data=False)
-    metrics = {"cell_coverage": rollouts.coverage(maze), "final_spread": rollouts.final_spread().tolist(),
-               "dead_codes": artifact.dead_codes}
-    if maze.name in ("bottleneck", "square_bottleneck"):  # the start room is x, y < 4.5 (edl_reference §2.5)
-        outside = skills_outside(rollouts.positions, lambda s: (s[:, 0] < 4.5) & (s[:, 1] < 4.5))
-        metrics["skills_outside_start_room"] = int(outside.sum())
+    inside = START_ROOMS.get(maze.name)
+    metrics = rollouts.to_dict(maze, inside=inside, mutual_information=True)
+    metrics.pop("skills_outside_mask", None)
+    metrics["dead_codes"] = artifact.dead_codes
     save_figure(plot_skills(maze, rollouts.positions), run / "skills.png")
     centroids = artifact.centroids().to(args.device)
     landscape = plot_reward_landscapes(maze, lambda s, k: -(s.to(centroids) - centroids[k]).pow(2).sum(-1),
@@ -212,10 +214,10 @@ def run(args) -> dict:
     final["stage_time_s"] = times
     final["learn_s_per_epoch"] = (sum(r.get("epoch_time", 0.0) for r in result.history) / len(result.history)
                                   if result.history else None)
-    run_dir.update_metrics({"final": final})
+    run_dir.update_metrics({"evaluation": final})
     run_dir.mark_stage_done("evaluate", cell_coverage=final["cell_coverage"])
     print(f"{out}: cell_coverage={final['cell_coverage']:.2f} "
-          + (f"skills_outside_start_room={final['skills_outside_start_room']} " if "skills_outside_start_room" in final else "")
+          + (f"skills_outside_start_room={final['skills_outside']} " if "skills_outside" in final else "")
           + f"eval_return={result.final.get('eval_return', float('nan')):.1f}  "
           + " ".join(f"{k}={v:.0f}s" for k, v in times.items()), file=sys.stderr)
     return final

@@ -30,8 +30,8 @@ def test_edl_bottleneck_end_to_end(tmp_path):
     per_epoch = metrics["per_epoch"]
     assert per_epoch["epoch"] == [1, 2] and len(per_epoch["cell_coverage"]) == 2
     assert len(per_epoch["eval_return"]) == 2 and len(per_epoch["sr_success"]) == 2
-    assert 0 < final["cell_coverage"] <= 1 and metrics["final"]["cell_coverage"] == final["cell_coverage"]
-    assert "skills_outside_start_room" in final
+    assert 0 < final["cell_coverage"] <= 1 and metrics["evaluation"]["cell_coverage"] == final["cell_coverage"]
+    assert 0 <= final["skills_outside"] <= 10 and 0 <= final["mi"] <= final["mi_log_k"]
     # the VQ-VAE learned: past the early spike (as the reference's curve) its loss falls below the start
     loss = json.loads((out / "discover" / "loss.json").read_text())["loss"]
     assert len(loss) == 1500 and sum(loss[-30:]) / 30 < 0.75 * sum(loss[:30]) / 30
@@ -73,4 +73,23 @@ def test_resume_after_interruption_loses_nothing(tmp_path, monkeypatch):
     a, b = _metrics(straight)["per_epoch"], _metrics(interrupted)["per_epoch"]
     for key in ("epoch", "env_steps", "train_return", "loss_critic", "eval_return", "cell_coverage"):
         assert a[key] == pytest.approx(b[key]), key
-    assert _metrics(straight)["final"]["cell_coverage"] == _metrics(interrupted)["final"]["cell_coverage"]
+    assert _metrics(straight)["evaluation"]["cell_coverage"] == _metrics(interrupted)["evaluation"]["cell_coverage"]
+
+
+def test_figure1_trains_missing_runs_then_reuses_them(tmp_path):
+    import figure1
+
+    dirs = {m: tmp_path / m for m in ("fmi", "rmi", "edl")}
+    argv = ["--epochs", "1", "--updates-per-epoch", "1", "--batch-episodes", "4", "--vqvae-iterations", "100",
+            "--rollouts", "2", "--no-progress", "--forward-mi", str(dirs["fmi"]), "--reverse-mi", str(dirs["rmi"]),
+            "--edl", str(dirs["edl"]), "--out", str(tmp_path / "fig")]
+    numbers = figure1.main(argv)
+    assert set(numbers) == {"forward_mi", "reverse_mi", "edl"}
+    assert (tmp_path / "fig" / "figure1.png").exists()
+    stored = json.loads((tmp_path / "fig" / "figure1.json").read_text())["methods"]
+    assert all(0 < stored[m]["cell_coverage"] <= 1 for m in stored)
+    policy = dirs["edl"] / "policy" / "learn.pt"
+    stamp = policy.stat().st_mtime_ns
+    again = figure1.main(argv)  # finished runs are reused, not retrained; same seeds, same numbers
+    assert policy.stat().st_mtime_ns == stamp
+    assert again["edl"]["cell_coverage"] == numbers["edl"]["cell_coverage"]
