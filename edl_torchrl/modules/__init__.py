@@ -3,6 +3,8 @@ from edl_torchrl.modules.actors import ConcatMLP, RunningNormalizer, make_beta_a
 from edl_torchrl.modules.discriminators import GaussianSkillModel, SkillDiscriminator
 from edl_torchrl.modules.distributions import BetaConcentrations, ScaledBeta
 from edl_torchrl.modules.vqvae import VQVAE, DatasetNormalizer, VQVAEOutput
+from edl_torchrl.modules.sac import GaussianHead, SkillMixtureMLP, make_mixture_actor, make_q_critic
+from edl_torchrl.modules.vae import VAEDensity
 
 __all__ = [
     "BetaConcentrations",
@@ -16,4 +18,9 @@ __all__ = [
     "VQVAE",
     "DatasetNormalizer",
     "VQVAEOutput",
+    "SkillMixtureMLP",
+    "GaussianHead",
+    "make_mixture_actor",
+    "make_q_critic",
+    "VAEDensity",
 ]

@@ -2,6 +2,7 @@
 from edl_torchrl.objectives.mi import DiscriminatorLoss, SkillModelLoss
 from edl_torchrl.objectives.sibling_rivalry import SR_HIDDEN_SIZES, SiblingOutcome, SiblingRivalry, sibling_outcome
 from edl_torchrl.objectives.vqvae import VQVAELoss
+from edl_torchrl.objectives.smm import FusedSACLoss, VAELoss
 
 __all__ = [
     "DiscriminatorLoss",
@@ -11,4 +12,6 @@ __all__ = [
     "SiblingOutcome",
     "sibling_outcome",
     "SR_HIDDEN_SIZES",
+    "VAELoss",
+    "FusedSACLoss",
 ]

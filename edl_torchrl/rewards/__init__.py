@@ -8,6 +8,7 @@ from edl_torchrl.rewards.edl import (
     EDLSiblingRivalryReward,
     make_edl_reward,
 )
+from edl_torchrl.rewards.smm import SMMReward
 
 __all__ = [
     "ForwardMIReward",
@@ -19,4 +20,5 @@ __all__ = [
     "EDLPosteriorReward",
     "EDLSiblingRivalryReward",
     "make_edl_reward",
+    "SMMReward",
 ]

@@ -1,5 +1,15 @@
 """Stages: plain functions taking components and a dataclass config, returning an artifact with save/load."""
 from edl_torchrl.stages.discover import DiscoverArtifact, DiscoverConfig, as_states, discover
+from edl_torchrl.stages.explore import (
+    SMMArtifact,
+    SMMConfig,
+    explore_oracle,
+    explore_random,
+    explore_smm,
+    load_states,
+    make_smm_replay_buffers,
+    save_states,
+)
 from edl_torchrl.stages.learn import (
     BatchSource,
     CollectorSource,
@@ -24,4 +34,12 @@ __all__ = [
     "DiscoverConfig",
     "as_states",
     "discover",
+    "SMMArtifact",
+    "SMMConfig",
+    "explore_oracle",
+    "explore_random",
+    "explore_smm",
+    "load_states",
+    "make_smm_replay_buffers",
+    "save_states",
 ]

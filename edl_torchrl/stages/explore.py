@@ -113,8 +113,9 @@ class SMMConfig:
     warmup_steps: int = 1000                 # min_buffer_size: no update before the buffer holds this many
     batch_size: int = 128
     updates_per_step: int = 1                # gradient_steps_per_cycle: 1 aux + 1 SAC update per env step
-    num_envs: int = 1                        # envs stepped together; each batch of N steps is followed by
-    #                                          N * updates_per_step updates (1 = the reference's schedule)
+    num_envs: int = 10                       # envs stepped together; each batch of N steps is followed by
+    #                                          N * updates_per_step updates (1 = the reference's schedule;
+    #                                          10 cuts the Collector overhead 10x, one update per step on average)
     max_episode_steps: int = 50
     alpha: float = 1.0                       # fixed SAC temperature (square 1, tree 0.1)
     gamma: float = 0.99
