@@ -11,6 +11,7 @@ the number of walls.
 from __future__ import annotations
 
 import copy
+import math
 import textwrap
 from collections import deque
 from collections.abc import Callable, Sequence
@@ -277,10 +278,12 @@ class Maze:
         if pos.shape[-1:] != (2,) or delta.shape != pos.shape:
             raise ValueError(f"move expects pos and delta of the same shape [..., 2], got "
                              f"{tuple(pos.shape)} and {tuple(delta.shape)}")
-        if not (torch.isfinite(pos).all() and torch.isfinite(delta).all()):
-            raise ValueError("move got non-finite positions or displacements")
-        if delta.numel() and delta.abs().max() >= 1:
-            raise ValueError("move needs |delta| < 1 per axis (actions are bounded by 0.95)")
+        if pos.numel():
+            if not math.isfinite(float(pos.sum()) + float(delta.sum())) and not (
+                    torch.isfinite(pos).all() and torch.isfinite(delta).all()):
+                raise ValueError("move got non-finite positions or displacements")
+            if not float(delta.abs().max()) < 1.0:
+                raise ValueError("move needs |delta| < 1 per axis (actions are bounded by 0.95)")
         shape = pos.shape
         pos = pos.reshape(-1, 2).to(device=self.device, dtype=torch.float32)
         delta = delta.reshape(-1, 2).to(device=self.device, dtype=torch.float32)
@@ -288,85 +291,78 @@ class Maze:
         return new_pos.reshape(shape)
 
     def _repulsion(self, generator: torch.Generator | None, repulsion: float | None):
-        """A function m -> (rho_x, rho_y) giving the repulsions of m colliding rows."""
+        """A function n -> (rho_x, rho_y): the repulsions of n rows' x and y collisions."""
         if repulsion is not None:
             value = float(repulsion)
-            return lambda m: (value, value)
+            return lambda n: (value, value)
 
-        def draw(m: int):
-            rho = torch.rand((2, m), generator=generator, device=self.device) * MAX_REPULSION
+        def draw(n: int):
+            rho = torch.rand((2, n), generator=generator, device=self.device).mul_(MAX_REPULSION)
             return rho[0], rho[1]
 
         return draw
 
     @staticmethod
-    def _no_repulsion(m: int):
+    def _no_repulsion(n: int):
         return 0.0, 0.0
 
     def _move(self, pos: torch.Tensor, delta: torch.Tensor, rho_fn) -> tuple[torch.Tensor, torch.Tensor]:
         """§2.3 on [N, 2] float32 tensors, no input checks. Returns (new_pos [N, 2], blocked [N] bool)."""
-        px, py = pos[:, 0].contiguous(), pos[:, 1].contiguous()
-        dx, dy = delta[:, 0].contiguous(), delta[:, 1].contiguous()
-        out_x, out_y, blocked = self._move_xy(px, py, dx, dy, rho_fn)
+        out_x, out_y, blocked = self._move_xy(pos[:, 0], pos[:, 1], delta[:, 0], delta[:, 1], rho_fn)
         out = torch.empty_like(pos)
         out[:, 0] = out_x
         out[:, 1] = out_y
-        return out, blocked
+        return out, blocked > 0
 
     def _move_xy(self, px, py, dx, dy, rho_fn):
-        """The collision rule on contiguous per-axis [N] tensors (the fast path).
+        """The collision rule on per-axis [N] tensors (the hot path).
 
-        Each loop iteration is one recursion level of the reference, for all rows at once: find
-        each row's crossings and whether a wall blocks them; rows without a collision are done
-        (``pos + delta``); only the colliding rows (gathered by index) move to the contact
-        point, are pushed back along the collision axis, keep the other axis' leftover and go
-        on to the next level. Every collision zeroes one leftover axis for good, so a row
-        collides at most twice and at most once per axis; the depth cap (exact contact at depth
-        3) is kept for fidelity but never reached.
+        Each loop iteration is one recursion level of the reference, for all rows at once, in
+        float arithmetic only (0/1 float flags instead of boolean masks, which are several
+        times slower on CPU): rows without a collision finish (``pos + delta``, leftover 0); a
+        colliding row moves to the contact point, is pushed back along the collision axis and
+        keeps only the other axis' leftover. Every collision zeroes one leftover axis for good,
+        so a row collides at most twice and at most once per axis (hence one repulsion draw per
+        axis and call, and at most two levels); the depth cap (exact contact at depth 3) is
+        kept for fidelity but never reached. Returns (x, y, collided-at-all as a 0/1 float).
         """
-        out_x, out_y = px + dx, py + dy  # final for rows that never collide
-        blocked = torch.zeros(px.shape[0], dtype=torch.bool, device=px.device)
-        rows = None  # indices (into the batch) of the rows still being resolved; None = all
+        rho_x = rho_y = None
+        blocked = None
+        moving_axes = 2  # upper bound on the number of non-zero leftover axes of any row
         for depth in range(MAX_DEPTH + 1):
-            hit_x, hit_y, frac_x, frac_y, step_x, step_y, bound_x, bound_y = self._detect(px, py, dx, dy)
-            collided = (hit_x + hit_y) > 0
-            sel = collided.nonzero().squeeze(1)
-            if sel.numel() == 0:
+            if moving_axes == 0:
                 break
-            if rows is None:
+            moving_axes -= 1
+            hit_x, hit_y, frac_x, frac_y, step_x, step_y, bound_x, bound_y = self._detect(px, py, dx, dy)
+            collided = torch.maximum(hit_x, hit_y)
+            if blocked is None:
                 blocked = collided
-                rows = sel
-            else:
-                rows = rows[sel]
-            px, py, dx, dy = px[sel], py[sel], dx[sel], dy[sel]
-            hit_x, hit_y, step_x, step_y = hit_x[sel], hit_y[sel], step_x[sel], step_y[sel]
-            bound_x, bound_y = bound_x[sel], bound_y[sel]
-            # fraction of the step at which each axis collides (_NEVER if it does not)
-            when_x = frac_x[sel].add_(1.0 - hit_x, alpha=_NEVER)  # exact where hit (adds 0)
-            when_y = frac_y[sel].add_(1.0 - hit_y, alpha=_NEVER)
-            # first collision wins; a tie goes to "down" before left/right, and left/right before "up"
-            y_first = (when_y < when_x) | ((when_y == when_x) & (dy < 0))
-            on_y = y_first.to(px.dtype).mul_(hit_y)
+            if not bool(collided.any()):
+                break
+            # fraction of the step at which each axis collides (>= _NEVER - 1 where it does not)
+            when_x = torch.add(frac_x, 1.0 - hit_x, alpha=_NEVER)  # exact where hit (adds 0)
+            when_y = torch.add(frac_y, 1.0 - hit_y, alpha=_NEVER)
+            # first collision wins; ties: down < left/right < up, i.e. y first iff step_y < 0
+            y_first = torch.sign(when_x - when_y).mul_(2.0).sub_(step_y).clamp_(0.0, 1.0)
+            on_y = y_first.mul_(hit_y)
             on_x = hit_x * (1.0 - on_y)
             first = torch.minimum(when_x, when_y)
-            contact_x = torch.addcmul(px, first, dx)
-            contact_y = torch.addcmul(py, first, dy)
+            scale = torch.addcmul(torch.ones_like(first), collided, first - 1.0)  # first, or 1 (no collision)
+            contact_x = torch.addcmul(px, scale, dx)
+            contact_y = torch.addcmul(py, scale, dy)
             if depth < MAX_DEPTH:
-                # on the collision axis: the wall's coordinate (= the contact point, exactly)
-                # pushed back by the repulsion; on the other axis: the contact point
-                rho_x, rho_y = rho_fn(sel.numel())
-                pushed_x = _push_back(bound_x, step_x, rho_x)
-                pushed_y = _push_back(bound_y, step_y, rho_y)
-                px = torch.addcmul(contact_x, on_x, pushed_x - contact_x)  # blend by the 0/1 axis flag
-                py = torch.addcmul(contact_y, on_y, pushed_y - contact_y)
+                if rho_x is None:
+                    rho_x, rho_y = rho_fn(px.shape[0])
+                # collision axis: the wall's coordinate (= the contact point) pushed back by rho;
+                # other axis: the contact point. Blend by the 0/1 axis flags.
+                px = torch.addcmul(contact_x, on_x, _push_back(bound_x, step_x, rho_x) - contact_x)
+                py = torch.addcmul(contact_y, on_y, _push_back(bound_y, step_y, rho_y) - contact_y)
                 leftover = 1.0 - first
                 dx, dy = on_y * leftover * dx, on_x * leftover * dy  # slide along the wall
             else:
                 px, py = contact_x, contact_y
                 dx, dy = torch.zeros_like(dx), torch.zeros_like(dy)
-            out_x.index_copy_(0, rows, px + dx)
-            out_y.index_copy_(0, rows, py + dy)
-        return out_x, out_y, blocked
+        return px + dx, py + dy, blocked
 
     def _detect(self, px, py, dx, dy):
         """Per-axis boundary crossings of ``pos -> pos + delta`` and the walls that block them.
@@ -380,12 +376,12 @@ class Maze:
         cell_x, cell_y = torch.round(px), torch.round(py)  # half to even, like np.round
         step_x = torch.round(px + dx).sub_(cell_x)
         step_y = torch.round(py + dy).sub_(cell_y)
-        # r = (boundary - pos) / delta; the denominator is delta + 1 where nothing is crossed so
-        # that r stays finite there (those rows are masked by the wall table's step=0 entries).
         bound_x = torch.add(cell_x, step_x, alpha=0.5)  # the boundary crossed (where crossing)
         bound_y = torch.add(cell_y, step_y, alpha=0.5)
-        frac_x = (bound_x - px).div_(dx + 1.0 - step_x.abs())
-        frac_y = (bound_y - py).div_(dy + 1.0 - step_y.abs())
+        # r = (boundary - pos) / delta; where nothing is crossed the denominator is delta + 2 so
+        # that |r| <= 0.5 stays small and finite there (the wall tables' step-0 entries mask it)
+        frac_x = (bound_x - px).div_(torch.add(dx, step_x.abs(), alpha=-2.0).add_(2.0))
+        frac_y = (bound_y - py).div_(torch.add(dy, step_y.abs(), alpha=-2.0).add_(2.0))
         # cell just before the crossing, round(pos + 0.999 r delta): on the crossing axis that is
         # always the current cell; on the other axis it has to be computed.
         if self.corner_rule == "reference":
@@ -401,8 +397,8 @@ class Maze:
         rows3 = 3 * self._grid_h
         index_x = (grid_cx * rows3).add_(grid_by, alpha=3).add_(step_x).add_(1.0).long()
         index_y = (grid_bx * rows3).add_(grid_cy, alpha=3).add_(step_y).add_(1.0).long()
-        hit_x = torch.take(self._wall_table_x, index_x)
-        hit_y = torch.take(self._wall_table_y, index_y)
+        hit_x = self._wall_table_x.index_select(0, index_x)
+        hit_y = self._wall_table_y.index_select(0, index_y)
         return hit_x, hit_y, frac_x, frac_y, step_x, step_y, bound_x, bound_y
 
     # ------------------------------------------------------------------ sampling
@@ -497,8 +493,8 @@ def _push_back(bound: torch.Tensor, step: torch.Tensor, rho) -> torch.Tensor:
     |x| ~ 2, probability ~1e-5 per collision) would leave the agent exactly on the wall, where
     banker's rounding can place it in the cell behind the wall. Rows with step 0 return bound.
     """
-    pushed = bound - step * rho
-    return torch.where(pushed == bound, torch.nextafter(bound, bound - step), pushed)
+    ulp = (torch.nextafter(bound, bound - step) - bound).abs_()
+    return bound - step * torch.maximum(ulp, rho) if isinstance(rho, torch.Tensor) else bound - step * ulp.clamp_(min=rho)
 
 
 def _check_count(n: int) -> int:

@@ -1,6 +1,8 @@
 """``PointMazeEnv``: the paper's 2-D point mazes as a natively batched, stateful TorchRL env."""
 from __future__ import annotations
 
+import math
+
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
@@ -110,7 +112,8 @@ class PointMazeEnv(EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get("action")
-        if not bool(torch.isfinite(action).all()):
+        # one cheap reduction on the hot path; the exact check only runs if the sum is not finite
+        if not math.isfinite(float(action.sum())) and not bool(torch.isfinite(action).all()):
             raise ValueError("PointMazeEnv got a non-finite action (NaN or inf)")
         action = action.clamp(-ACTION_RANGE, ACTION_RANGE)
         self._pos, _ = self.maze._move(self._pos, action.to(torch.float32), self._repulsion)
