@@ -120,3 +120,28 @@ def test_bad_env():
         SiblingRivalry(env, EDLSiblingRivalryReward(torch.zeros(2, 2)))
     with pytest.raises(ValueError, match="SkillPrior"):
         SiblingRivalry(PointMazeEnv("square", num_envs=2), EDLSiblingRivalryReward(torch.zeros(2, 2)))
+
+
+def test_ppo_with_sibling_rivalry_learns_to_reach_goals():
+    """A short PPO run through the learn stage with SR as its batch source brings skills closer to their goals."""
+    from edl_torchrl.modules import make_beta_actor, make_value_critic
+    from edl_torchrl.stages.learn import LearnConfig, learn
+
+    torch.manual_seed(0)
+    centroids = torch.tensor([[0.0, -1.5], [0.0, -3.0]])  # two goals down the square maze's left column
+
+    def source(num_pairs, seed):
+        env = TransformedEnv(PointMazeEnv("square", num_envs=2 * num_pairs, max_steps=20, seed=seed),
+                             SkillPrior(2, seed=seed))
+        return SiblingRivalry(env, EDLSiblingRivalryReward(centroids), seed=seed)
+
+    train, evaluation = source(8, 0), source(64, 1)
+    actor = make_beta_actor(2, 2, (64, 64))
+    critic = make_value_critic(6, (64, 64), in_keys=("observation", "skill", "antigoal"))
+    before = evaluation.evaluate(actor)
+    config = LearnConfig(epochs=1, updates_per_epoch=30, num_envs=16, max_steps=20, num_minibatches=4, eval_every=0,
+                         progress=False, **train.learn_overrides)
+    learn(train.env, actor, critic, config, source=train)
+    after = evaluation.evaluate(actor)
+    assert after["sr_dist_to_goal"] < 0.8 * before["sr_dist_to_goal"]
+    assert after["sr_a0_return"] > before["sr_a0_return"] + 0.4
