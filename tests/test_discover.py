@@ -57,7 +57,8 @@ def test_discover_saves_and_reloads_artifact(tmp_path):
     assert loaded.config == TINY
     assert not any(p.requires_grad for p in loaded.vqvae.parameters())
     # a finished run_dir is returned as is, without training again
-    again = discover(states, TINY, run_dir=tmp_path, seed=99, progress=False)
+    with pytest.warns(UserWarning, match="reusing the finished VQ-VAE"):
+        again = discover(states, TINY, run_dir=tmp_path, seed=99, progress=False)
     torch.testing.assert_close(again.centroids(), artifact.centroids())
     # skill prior over the codes in use, conditioned on the codebook
     prior = artifact.skill_prior(seed=0)

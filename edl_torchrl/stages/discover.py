@@ -287,7 +287,16 @@ def discover(
         raise ValueError("num_iterations and batch_size must be >= 1")
     run_path = Path(run_dir) if run_dir is not None else None
     if run_path is not None and (run_path / ARTIFACT_NAME).exists():
-        return DiscoverArtifact.load(run_path / ARTIFACT_NAME, device=device)
+        artifact = DiscoverArtifact.load(run_path / ARTIFACT_NAME, device=device)
+        if artifact.config != config or artifact.seed != int(seed):
+            import warnings
+
+            warnings.warn(
+                f"reusing the finished VQ-VAE in {run_path} (seed {artifact.seed}, {artifact.config}), which differs "
+                f"from the requested seed {seed} / config {config}; delete {run_path / ARTIFACT_NAME} to refit",
+                stacklevel=2,
+            )
+        return artifact
 
     data = as_states(states).to(device)
     generator = torch.Generator(device=data.device).manual_seed(int(seed))
