@@ -56,11 +56,11 @@ def test_reverse_mi_learns_and_writes_run_dir(tmp_path):
 
 
 def test_resume_continues_from_checkpoint(tmp_path):
-    config = tiny_config(epochs=1, updates_per_epoch=2, eval_every=0)
+    config = tiny_config(epochs=1, updates_per_epoch=2, eval_every=0, minibatch_sampler="replay_buffer")
     env, actor, critic = build(config)
     reward = ReverseMIReward(SkillDiscriminator(K), K)
     first = learn(env, actor, critic, config, reward=reward, run_dir=tmp_path)
-    config2 = tiny_config(epochs=2, updates_per_epoch=2, eval_every=0)
+    config2 = tiny_config(epochs=2, updates_per_epoch=2, eval_every=0, minibatch_sampler="replay_buffer")
     env2, actor2, critic2 = build(config2, seed=1)
     reward2 = ReverseMIReward(SkillDiscriminator(K), K)
     second = learn(env2, actor2, critic2, config2, reward=reward2, run_dir=tmp_path)
@@ -157,3 +157,21 @@ def test_bad_arguments():
     wrong = TransformedEnv(PointMazeEnv("square", num_envs=7, max_steps=50), SkillPrior(K))
     with pytest.raises(ValueError, match="batch_size"):
         learn(wrong, actor, critic, config, reward=ReverseMIReward(SkillDiscriminator(K), K))
+
+
+@pytest.mark.parametrize("method", ["reverse_mi", "forward_mi"])
+def test_recipe_end_to_end_tiny_budget(tmp_path, method):
+    import runpy
+    from pathlib import Path
+
+    recipe = runpy.run_path(str(Path(__file__).parents[1] / "recipes" / f"{method}.py"), run_name="recipe")
+    out = tmp_path / method
+    final = recipe["main"](["--maze", "square", "--epochs", "1", "--updates-per-epoch", "2", "--num-envs", "8",
+                            "--eval-rollouts", "2", "--out", str(out), "--no-progress", "--seed", "3"])
+    for name in ("config.json", "metrics.json", "skills.png", "random_states.png", "curves.png"):
+        assert (out / name).exists(), name
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert 0 < metrics["evaluation"]["cell_coverage"] <= 1
+    assert metrics["per_epoch"]["epoch"] == [1]
+    assert json.loads((out / "config.json").read_text())["method"] == method
+    assert final["num_skills"] == 10

@@ -42,14 +42,25 @@ class ScaledBeta(D.Independent):
         high: float | torch.Tensor = 0.95,
         eps: float = 1e-6,
     ) -> None:
-        low_t = torch.as_tensor(low, dtype=concentration1.dtype, device=concentration1.device)
-        high_t = torch.as_tensor(high, dtype=concentration1.dtype, device=concentration1.device)
-        if (high_t <= low_t).any():
-            raise ValueError(f"ScaledBeta needs high > low, got low={low}, high={high}")
-        self.low, self.high, self.eps = low_t, high_t, eps
-        self.scale = high_t - low_t
+        if isinstance(low, (int, float)) and isinstance(high, (int, float)):
+            # Python floats: no tensor creation per construction (the policy builds one per env step).
+            if high <= low:
+                raise ValueError(f"ScaledBeta needs high > low, got low={low}, high={high}")
+            self.low, self.high, self.scale = float(low), float(high), float(high) - float(low)
+            log_scale = math.log(self.scale)
+        else:
+            low_t = torch.as_tensor(low, dtype=concentration1.dtype, device=concentration1.device)
+            high_t = torch.as_tensor(high, dtype=concentration1.dtype, device=concentration1.device)
+            if (high_t <= low_t).any():
+                raise ValueError(f"ScaledBeta needs high > low, got low={low}, high={high}")
+            self.low, self.high, self.scale = low_t, high_t, high_t - low_t
+            log_scale = torch.log(self.scale)
+        self.eps = eps
         super().__init__(D.Beta(concentration1, concentration0), 1, validate_args=False)
-        self._log_scale_sum = torch.log(self.scale).expand(self.event_shape).sum()
+        if isinstance(log_scale, float):
+            self._log_scale_sum = log_scale * self.event_shape[-1]
+        else:
+            self._log_scale_sum = log_scale.expand(self.event_shape).sum()
 
     def _to_action(self, u: torch.Tensor) -> torch.Tensor:
         return self.low + self.scale * u.clamp(self.eps, 1 - self.eps)

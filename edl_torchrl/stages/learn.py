@@ -507,10 +507,19 @@ def learn(
     if evaluator is None and config.eval_every:
         evaluator = SkillEvaluator(env, reward, rollouts_per_skill=config.eval_rollouts_per_skill,
                                    start_state=config.eval_start_state, max_steps=config.max_steps, seed=config.seed)
-    rb = None
-    if config.minibatch_sampler == "replay_buffer":
-        rb = ReplayBuffer(storage=LazyTensorStorage(config.frames_per_batch * 4, device=device),
-                          sampler=SamplerWithoutReplacement(drop_last=True), batch_size=1)
+    replay_buffers: dict[tuple[int, int], ReplayBuffer] = {}  # minibatch_sampler="replay_buffer"
+
+    def replay_buffer(flat: TensorDictBase, size: int) -> ReplayBuffer:
+        """A ReplayBuffer holding exactly this batch (rebuilt when the batch or minibatch size changes)."""
+        key = (flat.shape[0], size)
+        if key not in replay_buffers:
+            replay_buffers.clear()
+            replay_buffers[key] = ReplayBuffer(storage=LazyTensorStorage(flat.shape[0], device=device),
+                                               sampler=SamplerWithoutReplacement(drop_last=True), batch_size=size)
+        rb = replay_buffers[key]
+        rb.empty()
+        rb.extend(flat)
+        return rb
 
     # ---------------------------------------------------------------- run directory, resume
     run = RunDir(run_dir) if run_dir is not None and not isinstance(run_dir, RunDir) else run_dir
@@ -600,13 +609,11 @@ def learn(
                         batch_keys = _loss_keys(loss_module, batch)
                     flat = batch.select(*batch_keys).reshape(-1)
                     _set_mode((actor, critic), True)
-                    if rb is not None:
-                        rb.empty()
-                        rb.extend(flat)
                     size = flat.shape[0] // config.num_minibatches
+                    rb = replay_buffer(flat, size) if config.minibatch_sampler == "replay_buffer" else None
                     for _ in range(config.ppo_epochs):
                         if rb is not None:
-                            minibatches = (rb.sample(size) for _ in range(config.num_minibatches))
+                            minibatches = (rb.sample() for _ in range(config.num_minibatches))
                         else:
                             minibatches = _minibatches(flat, config.num_minibatches, generator)
                         for mb in minibatches:
