@@ -80,13 +80,16 @@ def explore_states(args, maze, run: RunDir):
     """Stage 1. Oracle samples, or the states of an SMM run (trained here when no buffer is given)."""
     if args.explore == "oracle":
         return explore_oracle(maze, args.num_samples, generator=torch.Generator().manual_seed(args.seed))
-    from edl_torchrl.stages.explore import SMMArtifact, explore_smm
+    from edl_torchrl.stages.explore import SMMArtifact, SMMConfig, explore_smm
 
     source = Path(args.smm_buffer) if args.smm_buffer else None
     if source is not None and not (source / "smm_artifact.json").exists():
         return load_states(source)  # a states memmap
-    smm = SMMArtifact.load(source) if source is not None else explore_smm(
-        maze, run_dir=run / "explore_smm", device=args.device, seed=args.seed, progress=not args.no_progress)
+    if source is not None:
+        smm = SMMArtifact.load(source, load_modules=False)
+    else:  # the reference's per-maze SMM settings (square / tree), trained here
+        smm = explore_smm(maze, SMMConfig.for_maze(args.maze), run_dir=run / "explore_smm", device=args.device,
+                          seed=args.seed, progress=not args.no_progress)
     return smm.states(args.smm_epoch)
 
 

@@ -93,3 +93,17 @@ def test_figure1_trains_missing_runs_then_reuses_them(tmp_path):
     again = figure1.main(argv)  # finished runs are reused, not retrained; same seeds, same numbers
     assert policy.stat().st_mtime_ns == stamp
     assert again["edl"]["cell_coverage"] == numbers["edl"]["cell_coverage"]
+
+
+def test_edl_recipe_reads_smm_states(tmp_path):
+    from edl_torchrl.envs import get_maze
+    from edl_torchrl.stages.explore import save_states
+    from tensordict import TensorDict
+
+    states = get_maze("square").sample_uniform(300, generator=torch.Generator().manual_seed(0))
+    save_states(TensorDict(observation=states, batch_size=[300]), tmp_path / "smm_states")
+    out = tmp_path / "edl_smm"
+    edl_recipe.main([*TINY, "--epochs", "1", "--explore", "smm", "--smm-buffer", str(tmp_path / "smm_states"),
+                     "--out", str(out)])
+    stages = json.loads((out / "stages.json").read_text())
+    assert stages["explore"]["source"] == "smm" and stages["explore"]["num_states"] == 300
