@@ -12,6 +12,7 @@ The original steps one env at a time in Python at about 34k steps/s on this mach
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 
@@ -20,20 +21,24 @@ import torch
 from edl_torchrl.envs import PointMazeEnv, get_maze
 
 
-def _rate(run, steps_per_call: int, repeats: int, min_time: float) -> float:
-    """Median over repeats of steps/s; each repeat calls ``run`` until ``min_time`` has passed."""
+def _rate(run, steps_per_call: int, repeats: int, min_time: float) -> tuple[float, float]:
+    """Medians over repeats of steps per wall-clock second and per CPU second of this process;
+    each repeat calls ``run`` until ``min_time`` wall seconds have passed. On a shared machine
+    the CPU-time rate is the better estimate of what an idle core would do."""
     run()  # warm-up
-    rates = []
+    wall_rates, cpu_rates = [], []
     for _ in range(repeats):
-        calls, start = 0, time.perf_counter()
+        calls, start, cpu_start = 0, time.perf_counter(), time.process_time()
         while True:
             run()
             calls += 1
             elapsed = time.perf_counter() - start
             if elapsed >= min_time:
                 break
-        rates.append(calls * steps_per_call / elapsed)
-    return statistics.median(rates)
+        cpu = max(time.process_time() - cpu_start, 1e-9)
+        wall_rates.append(calls * steps_per_call / elapsed)
+        cpu_rates.append(calls * steps_per_call / cpu)
+    return statistics.median(wall_rates), statistics.median(cpu_rates)
 
 
 def benchmark(maze_name: str, sizes: list[int], repeats: int, min_time: float, device: str) -> list[dict]:
@@ -87,12 +92,15 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     rows = benchmark(args.maze, args.num_envs, args.repeats, args.min_time, args.device)
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"maze={args.maze} device={args.device} threads={torch.get_num_threads()} "
-          f"(steps/s, median of {args.repeats})\n")
+          f"load average={load:.2f} on {os.cpu_count()} cores; steps/s, median of {args.repeats} "
+          "(wall clock / per CPU second of this process)\n")
     print("| num_envs | `Maze.move` | `PointMazeEnv.step` | `env.rollout(50)` |")
     print("|---:|---:|---:|---:|")
     for row in rows:
-        print(f"| {row['num_envs']} | {_fmt(row['move'])} | {_fmt(row['env.step'])} | {_fmt(row['env.rollout'])} |")
+        cells = [f"{_fmt(row[key][0])} / {_fmt(row[key][1])}" for key in ("move", "env.step", "env.rollout")]
+        print(f"| {row['num_envs']} | " + " | ".join(cells) + " |")
 
 
 if __name__ == "__main__":

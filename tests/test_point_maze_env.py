@@ -48,6 +48,8 @@ def test_specs_and_outputs():
     assert not rollout["next", "terminated"].any()
     # each new episode starts inside the start cell (§2.4)
     assert (rollout["observation"][:, [0, 50, 100]].abs() <= 0.5).all()
+    assert torch.equal(rollout["start_state"][:, 50], rollout["observation"][:, 50])
+    assert not torch.equal(rollout["start_state"][:, 50], rollout["start_state"][:, 100])
     assert (env.maze.cell_index(rollout["next", "observation"].reshape(-1, 2)) >= 0).all()
 
 
@@ -156,6 +158,8 @@ def test_collector_auto_resets():
             if t + 1 < batch.shape[1]:
                 assert batch["step_count"][i, t + 1] == 0
                 assert (batch["observation"][i, t + 1].abs() <= 0.5).all()  # fresh start in cell (0, 0)
+                # auto-resets drop the state key: the start is sampled anew, not reused
+                assert not torch.equal(batch["start_state"][i, t + 1], batch["start_state"][i, t])
         assert (env.base_env.maze.cell_index(batch["next", "observation"].reshape(-1, 2)) >= 0).all()
 
 

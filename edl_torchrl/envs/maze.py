@@ -140,7 +140,15 @@ class Maze:
         wall_table_x = torch.cat((sides[:, LEFT:LEFT + 1], none, sides[:, RIGHT:RIGHT + 1]), 1).reshape(-1)
         wall_table_y = torch.cat((sides[:, DOWN:DOWN + 1], none, sides[:, UP:UP + 1]), 1).reshape(-1)
         self._cell_lookup, self._wall_table = cell_lookup.to(device), wall_table.to(device)
-        self._wall_table_x, self._wall_table_y = wall_table_x.to(device), wall_table_y.to(device)
+        self._wall_table_xy = torch.cat((wall_table_x, wall_table_y)).to(device)
+        # per-axis constants of the [2, N] hot path (row 0 = x, row 1 = y), as [2, 1] columns
+        column = lambda a, b: torch.tensor([[float(a)], [float(b)]], device=device)  # noqa: E731
+        x0, y0, w, h = self._grid_x0, self._grid_y0, self._grid_w, self._grid_h
+        self._grid_origin, self._grid_origin_flipped = column(x0, y0), column(y0, x0)
+        self._grid_max, self._grid_max_flipped = column(w - 1, h - 1), column(h - 1, w - 1)
+        # flat index: x crossing -> table_x[(gx * h + gy) * 3 + step + 1]; y -> table_y[...] (offset)
+        self._index_weight_own, self._index_weight_other = column(3 * h, 3), column(3, 3 * h)
+        self._table_offset = column(1, 1 + wall_table_x.numel())
         self.cells = torch.tensor(cells, dtype=torch.float32, device=device)
         self.start_cells = torch.tensor(starts, dtype=torch.float32, device=device)
         self.goal_cells = torch.tensor(goals, dtype=torch.float32, device=device)
@@ -246,8 +254,9 @@ class Maze:
         if device == self.device:
             return self
         other = copy.copy(self)
-        for attr in ("cells", "start_cells", "goal_cells", "walls", "_cell_lookup", "_wall_table",
-                     "_wall_table_x", "_wall_table_y"):
+        for attr in ("cells", "start_cells", "goal_cells", "walls", "_cell_lookup", "_wall_table", "_wall_table_xy",
+                     "_grid_origin", "_grid_origin_flipped", "_grid_max", "_grid_max_flipped",
+                     "_index_weight_own", "_index_weight_other", "_table_offset"):
             setattr(other, attr, getattr(self, attr).to(device))
         return other
 
@@ -291,31 +300,34 @@ class Maze:
         return new_pos.reshape(shape)
 
     def _repulsion(self, generator: torch.Generator | None, repulsion: float | None):
-        """A function n -> (rho_x, rho_y): the repulsions of n rows' x and y collisions."""
+        """A function n -> [2, n] (or a float): the repulsions of n rows' x and y collisions."""
         if repulsion is not None:
             value = float(repulsion)
-            return lambda n: (value, value)
+            return lambda n: value
 
         def draw(n: int):
-            rho = torch.rand((2, n), generator=generator, device=self.device).mul_(MAX_REPULSION)
-            return rho[0], rho[1]
+            return torch.rand((2, n), generator=generator, device=self.device).mul_(MAX_REPULSION)
 
         return draw
 
     @staticmethod
     def _no_repulsion(n: int):
-        return 0.0, 0.0
+        return 0.0
 
     def _move(self, pos: torch.Tensor, delta: torch.Tensor, rho_fn) -> tuple[torch.Tensor, torch.Tensor]:
         """§2.3 on [N, 2] float32 tensors, no input checks. Returns (new_pos [N, 2], blocked [N] bool)."""
-        out_x, out_y, blocked = self._move_xy(pos[:, 0], pos[:, 1], delta[:, 0], delta[:, 1], rho_fn)
+        # axis-major [2, N] layout: both axes in one op, per-axis constants broadcast as [2, 1]
+        # (column copies are cheap; a [N, 2] transpose or [N, 2]-by-[2] broadcasting is not)
+        axes_pos = torch.stack((pos[:, 0], pos[:, 1]))
+        axes_delta = torch.stack((delta[:, 0], delta[:, 1]))
+        axes_out, blocked = self._move_axes(axes_pos, axes_delta, rho_fn)
         out = torch.empty_like(pos)
-        out[:, 0] = out_x
-        out[:, 1] = out_y
+        out[:, 0] = axes_out[0]
+        out[:, 1] = axes_out[1]
         return out, blocked > 0
 
-    def _move_xy(self, px, py, dx, dy, rho_fn):
-        """The collision rule on per-axis [N] tensors (the hot path).
+    def _move_axes(self, pos: torch.Tensor, delta: torch.Tensor, rho_fn) -> tuple[torch.Tensor, torch.Tensor]:
+        """The collision rule on axis-major [2, N] tensors (row 0 = x, row 1 = y): the hot path.
 
         Each loop iteration is one recursion level of the reference, for all rows at once, in
         float arithmetic only (0/1 float flags instead of boolean masks, which are several
@@ -324,82 +336,70 @@ class Maze:
         keeps only the other axis' leftover. Every collision zeroes one leftover axis for good,
         so a row collides at most twice and at most once per axis (hence one repulsion draw per
         axis and call, and at most two levels); the depth cap (exact contact at depth 3) is
-        kept for fidelity but never reached. Returns (x, y, collided-at-all as a 0/1 float).
+        kept for fidelity but never reached. Returns (new positions [2, N], collided-at-all
+        as a 0/1 float [N]).
         """
-        rho_x = rho_y = None
+        rho = None
         blocked = None
         moving_axes = 2  # upper bound on the number of non-zero leftover axes of any row
         for depth in range(MAX_DEPTH + 1):
             if moving_axes == 0:
                 break
             moving_axes -= 1
-            hit_x, hit_y, frac_x, frac_y, step_x, step_y, bound_x, bound_y = self._detect(px, py, dx, dy)
-            collided = torch.maximum(hit_x, hit_y)
+            hit, frac, step, bound = self._detect(pos, delta)
+            collided = torch.maximum(hit[0], hit[1])
             if blocked is None:
                 blocked = collided
-            if not bool(collided.any()):
+            if not float(collided.sum()):
                 break
             # fraction of the step at which each axis collides (>= _NEVER - 1 where it does not)
-            when_x = torch.add(frac_x, 1.0 - hit_x, alpha=_NEVER)  # exact where hit (adds 0)
-            when_y = torch.add(frac_y, 1.0 - hit_y, alpha=_NEVER)
+            when = torch.add(frac, 1.0 - hit, alpha=_NEVER)  # exact where hit (adds 0)
             # first collision wins; ties: down < left/right < up, i.e. y first iff step_y < 0
-            y_first = torch.sign(when_x - when_y).mul_(2.0).sub_(step_y).clamp_(0.0, 1.0)
-            on_y = y_first.mul_(hit_y)
-            on_x = hit_x * (1.0 - on_y)
-            first = torch.minimum(when_x, when_y)
-            scale = torch.addcmul(torch.ones_like(first), collided, first - 1.0)  # first, or 1 (no collision)
-            contact_x = torch.addcmul(px, scale, dx)
-            contact_y = torch.addcmul(py, scale, dy)
+            y_first = torch.sign(when[0] - when[1]).mul_(2.0).sub_(step[1]).clamp_(0.0, 1.0)
+            on_axis = hit * torch.stack((1.0 - y_first, y_first))  # one-hot collision axis (or 0)
+            first = torch.minimum(when[0], when[1])
+            scale = (first - 1.0).mul_(collided).add_(1.0)  # first, or 1 where nothing collides
+            contact = torch.addcmul(pos, scale, delta)
             if depth < MAX_DEPTH:
-                if rho_x is None:
-                    rho_x, rho_y = rho_fn(px.shape[0])
+                if rho is None:
+                    rho = rho_fn(pos.shape[1])
                 # collision axis: the wall's coordinate (= the contact point) pushed back by rho;
                 # other axis: the contact point. Blend by the 0/1 axis flags.
-                px = torch.addcmul(contact_x, on_x, _push_back(bound_x, step_x, rho_x) - contact_x)
-                py = torch.addcmul(contact_y, on_y, _push_back(bound_y, step_y, rho_y) - contact_y)
-                leftover = 1.0 - first
-                dx, dy = on_y * leftover * dx, on_x * leftover * dy  # slide along the wall
+                pos = torch.addcmul(contact, on_axis, _push_back(bound, step, rho) - contact)
+                delta = on_axis.flip(0).mul_(delta).mul_(1.0 - first)  # slide along the wall
             else:
-                px, py = contact_x, contact_y
-                dx, dy = torch.zeros_like(dx), torch.zeros_like(dy)
-        return px + dx, py + dy, blocked
+                pos, delta = contact, torch.zeros_like(delta)
+        return pos + delta, blocked
 
-    def _detect(self, px, py, dx, dy):
-        """Per-axis boundary crossings of ``pos -> pos + delta`` and the walls that block them.
+    def _detect(self, pos: torch.Tensor, delta: torch.Tensor):
+        """Per-axis boundary crossings of ``pos -> pos + delta`` ([2, N]) and the walls blocking them.
 
-        Returns (hit_x, hit_y, frac_x, frac_y, step_x, step_y, bound_x, bound_y): hit = 1.0 where the crossed
-        boundary is a wall of the cell the agent is in just before crossing, frac = fraction of
-        the step at which the boundary is reached (meaningful where a boundary is crossed), and
-        step = round(pos + delta) - round(pos) in {-1, 0, 1} (= sign(delta) where crossing) and
-        bound = round(pos) + step / 2, the boundary crossed.
+        Returns (hit, frac, step, bound), each [2, N]: hit = 1.0 where the crossed boundary is a
+        wall of the cell the agent is in just before crossing; frac = the fraction of the step
+        at which the boundary is reached (meaningful where a boundary is crossed); step =
+        round(pos + delta) - round(pos) in {-1, 0, 1} (= sign(delta) where crossing); bound =
+        round(pos) + step / 2, the boundary crossed.
         """
-        cell_x, cell_y = torch.round(px), torch.round(py)  # half to even, like np.round
-        step_x = torch.round(px + dx).sub_(cell_x)
-        step_y = torch.round(py + dy).sub_(cell_y)
-        bound_x = torch.add(cell_x, step_x, alpha=0.5)  # the boundary crossed (where crossing)
-        bound_y = torch.add(cell_y, step_y, alpha=0.5)
+        cell = torch.round(pos)  # half to even, like np.round
+        step = torch.round(pos + delta).sub_(cell)
+        bound = torch.add(cell, step, alpha=0.5)
         # r = (boundary - pos) / delta; where nothing is crossed the denominator is delta + 2 so
         # that |r| <= 0.5 stays small and finite there (the wall tables' step-0 entries mask it)
-        frac_x = (bound_x - px).div_(torch.add(dx, step_x.abs(), alpha=-2.0).add_(2.0))
-        frac_y = (bound_y - py).div_(torch.add(dy, step_y.abs(), alpha=-2.0).add_(2.0))
-        # cell just before the crossing, round(pos + 0.999 r delta): on the crossing axis that is
-        # always the current cell; on the other axis it has to be computed.
-        if self.corner_rule == "reference":
-            before_y = torch.addcmul(py, frac_x, dy, value=PRE_CROSSING).round_()
-            before_x = torch.addcmul(px, frac_y, dx, value=PRE_CROSSING).round_()
-        else:  # "exact": the other axis' cell changed before this crossing iff it crossed first
-            before_y = torch.addcmul(cell_y, step_y, frac_y <= frac_x)  # a tie counts as y first
-            before_x = torch.addcmul(cell_x, step_x, frac_x < frac_y)
-        grid_cx = (cell_x - self._grid_x0).clamp_(0, self._grid_w - 1)
-        grid_cy = (cell_y - self._grid_y0).clamp_(0, self._grid_h - 1)
-        grid_by = (before_y - self._grid_y0).clamp_(0, self._grid_h - 1)
-        grid_bx = (before_x - self._grid_x0).clamp_(0, self._grid_w - 1)
-        rows3 = 3 * self._grid_h
-        index_x = (grid_cx * rows3).add_(grid_by, alpha=3).add_(step_x).add_(1.0).long()
-        index_y = (grid_bx * rows3).add_(grid_cy, alpha=3).add_(step_y).add_(1.0).long()
-        hit_x = self._wall_table_x.index_select(0, index_x)
-        hit_y = self._wall_table_y.index_select(0, index_y)
-        return hit_x, hit_y, frac_x, frac_y, step_x, step_y, bound_x, bound_y
+        frac = (bound - pos).div_(torch.add(delta, step.abs(), alpha=-2.0).add_(2.0))
+        # cell just before each crossing, in the *other* axis' coordinate (row 0: the y of the
+        # cell before the x crossing; row 1: the x before the y crossing). On the crossing axis
+        # it is always the current cell.
+        if self.corner_rule == "reference":  # round(pos + 0.999 r delta)
+            before = torch.addcmul(pos.flip(0), frac, delta.flip(0), value=PRE_CROSSING).round_()
+        else:  # "exact": the other axis' cell has changed iff it crossed first (tie: y first)
+            other_first = torch.stack((frac[1] <= frac[0], frac[0] < frac[1]))
+            before = torch.addcmul(cell.flip(0), step.flip(0), other_first)
+        own = torch.minimum((cell - self._grid_origin).clamp_(min=0.0), self._grid_max)
+        other = torch.minimum((before - self._grid_origin_flipped).clamp_(min=0.0), self._grid_max_flipped)
+        index = torch.addcmul(step + self._table_offset, own, self._index_weight_own)
+        index = torch.addcmul(index, other, self._index_weight_other).long()
+        hit = self._wall_table_xy.index_select(0, index.view(-1)).view_as(pos)
+        return hit, frac, step, bound
 
     # ------------------------------------------------------------------ sampling
     def sample_uniform(
