@@ -216,7 +216,7 @@ def test_depth_cap_and_collision_count():
     maze = get_maze("square")
     out = maze.move(torch.tensor([[0.2, 0.2]]), torch.tensor([[-0.9, 0.9]]), repulsion=0.0)
     assert out[0, 0] > -0.5 and out[0, 1] < 0.5  # stays (one ulp) inside the walls
-    torch.testing.assert_close(out, torch.tensor([[-0.5, 0.5]]), atol=1e-6, rtol=0)
+    torch.testing.assert_close(out, torch.tensor([[-0.5, 0.5]]), atol=1e-5, rtol=0)
 
 
 # ---------------------------------------------------------------------- soak: 1e6 random steps per maze

@@ -149,6 +149,8 @@ class Maze:
         # flat index: x crossing -> table_x[(gx * h + gy) * 3 + step + 1]; y -> table_y[...] (offset)
         self._index_weight_own, self._index_weight_other = column(3 * h, 3), column(3, 3 * h)
         self._table_offset = column(1, 1 + wall_table_x.numel())
+        largest = max(abs(x0), abs(x0 + w), abs(y0), abs(y0 + h)) + 1.0
+        self._min_repulsion = largest * 2.0**-22  # >= 2 float32 ulps of any wall coordinate
         self.cells = torch.tensor(cells, dtype=torch.float32, device=device)
         self.start_cells = torch.tensor(starts, dtype=torch.float32, device=device)
         self.goal_cells = torch.tensor(goals, dtype=torch.float32, device=device)
@@ -280,6 +282,8 @@ class Maze:
                 most 0.95), so that each axis crosses at most one cell boundary.
             generator: draws the repulsion U[0, 0.01) after each collision (global RNG if None).
             repulsion: a fixed repulsion instead of the random one (the §2.3 test vectors use 0.005).
+                Repulsions are floored at ~2 float32 ulps of the largest wall coordinate (~3e-6
+                for the paper's mazes) so that a float32 agent never rests exactly on a wall.
 
         Returns:
             the new positions [..., 2].
@@ -291,7 +295,8 @@ class Maze:
             if not math.isfinite(float(pos.sum()) + float(delta.sum())) and not (
                     torch.isfinite(pos).all() and torch.isfinite(delta).all()):
                 raise ValueError("move got non-finite positions or displacements")
-            if not float(delta.abs().max()) < 1.0:
+            low, high = torch.aminmax(delta)
+            if not (float(high) < 1.0 and float(low) > -1.0):
                 raise ValueError("move needs |delta| < 1 per axis (actions are bounded by 0.95)")
         shape = pos.shape
         pos = pos.reshape(-1, 2).to(device=self.device, dtype=torch.float32)
@@ -301,12 +306,17 @@ class Maze:
 
     def _repulsion(self, generator: torch.Generator | None, repulsion: float | None):
         """A function n -> [2, n] (or a float): the repulsions of n rows' x and y collisions."""
+        # Float32 guard: the reference works in float64; in float32 a repulsion below about an
+        # ulp of the wall coordinate (probability ~1e-4 per collision) would leave the agent
+        # exactly on the wall, where banker's rounding can place it in the cell behind the wall.
+        # So repulsions are at least `_min_repulsion` (~2 ulps of the largest wall coordinate).
         if repulsion is not None:
-            value = float(repulsion)
+            value = max(float(repulsion), self._min_repulsion)
             return lambda n: value
 
         def draw(n: int):
-            return torch.rand((2, n), generator=generator, device=self.device).mul_(MAX_REPULSION)
+            rho = torch.rand((2, n), generator=generator, device=self.device).mul_(MAX_REPULSION)
+            return rho.clamp_min_(self._min_repulsion)
 
         return draw
 
@@ -365,7 +375,7 @@ class Maze:
                     rho = rho_fn(pos.shape[1])
                 # collision axis: the wall's coordinate (= the contact point) pushed back by rho;
                 # other axis: the contact point. Blend by the 0/1 axis flags.
-                pos = torch.addcmul(contact, on_axis, _push_back(bound, step, rho) - contact)
+                pos = torch.addcmul(contact, on_axis, (bound - step * rho).sub_(contact))
                 delta = on_axis.flip(0).mul_(delta).mul_(1.0 - first)  # slide along the wall
             else:
                 pos, delta = contact, torch.zeros_like(delta)
@@ -385,12 +395,12 @@ class Maze:
         bound = torch.add(cell, step, alpha=0.5)
         # r = (boundary - pos) / delta; where nothing is crossed the denominator is delta + 2 so
         # that |r| <= 0.5 stays small and finite there (the wall tables' step-0 entries mask it)
-        frac = (bound - pos).div_(torch.add(delta, step.abs(), alpha=-2.0).add_(2.0))
+        frac = (bound - pos).div_(torch.addcmul(delta, step, step, value=-2.0).add_(2.0))  # step² = |step|
         # cell just before each crossing, in the *other* axis' coordinate (row 0: the y of the
         # cell before the x crossing; row 1: the x before the y crossing). On the crossing axis
         # it is always the current cell.
         if self.corner_rule == "reference":  # round(pos + 0.999 r delta)
-            before = torch.addcmul(pos.flip(0), frac, delta.flip(0), value=PRE_CROSSING).round_()
+            before = torch.round(torch.addcmul(pos.flip(0), frac, delta.flip(0), value=PRE_CROSSING))
         else:  # "exact": the other axis' cell has changed iff it crossed first (tie: y first)
             other_first = torch.stack((frac[1] <= frac[0], frac[0] < frac[1]))
             before = torch.addcmul(cell.flip(0), step.flip(0), other_first)
@@ -486,17 +496,6 @@ class Maze:
 
 
 # ---------------------------------------------------------------------- helpers
-def _push_back(bound: torch.Tensor, step: torch.Tensor, rho) -> torch.Tensor:
-    """``bound - step * rho``, but at least one float32 ulp inside the wall.
-
-    The reference works in float64; in float32 a repulsion below half an ulp (rho < ~1e-7 at
-    |x| ~ 2, probability ~1e-5 per collision) would leave the agent exactly on the wall, where
-    banker's rounding can place it in the cell behind the wall. Rows with step 0 return bound.
-    """
-    ulp = (torch.nextafter(bound, bound - step) - bound).abs_()
-    return bound - step * torch.maximum(ulp, rho) if isinstance(rho, torch.Tensor) else bound - step * ulp.clamp_(min=rho)
-
-
 def _check_count(n: int) -> int:
     if isinstance(n, bool) or not isinstance(n, int) or n < 0:
         raise ValueError(f"the number of samples must be a non-negative int, got {n!r}")
