@@ -89,3 +89,17 @@ def test_ppo_losses_see_one_ratio_per_sample_and_improve_objective(loss_cls):
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
         after = actor(td.clone())["action"][:, 0].mean()
     assert after > before + 0.02
+
+
+def test_written_out_density_and_entropy_match_torch_beta():
+    g = torch.Generator().manual_seed(0)
+    alpha = 1.05 + 3 * torch.rand(64, 2, generator=g)
+    beta = 1.05 + 3 * torch.rand(64, 2, generator=g)
+    dist = ScaledBeta(alpha, beta, low=-2.0, high=0.5)
+    reference = D.Independent(D.Beta(alpha, beta), 1)
+    action = dist.sample()
+    unit = (action + 2.0) / 2.5
+    assert torch.allclose(dist.log_prob(action), reference.log_prob(unit) - 2 * math.log(2.5), atol=1e-4)
+    assert torch.allclose(dist.entropy(), reference.entropy() + 2 * math.log(2.5), atol=1e-4)
+    tensor_bounds = ScaledBeta(alpha, beta, low=torch.tensor([-2.0, -2.0]), high=torch.tensor([0.5, 0.5]))
+    assert torch.allclose(tensor_bounds.log_prob(action), dist.log_prob(action), atol=1e-5)

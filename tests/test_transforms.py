@@ -100,6 +100,13 @@ def test_seeded_generator_is_deterministic_and_independent_of_global_rng():
     restored.load_state_dict(state)
     assert torch.equal(restored.sample(16), second)
     assert not torch.equal(first, second)
+    # nested in a TransformedEnv's Compose, the generator state is part of the env's state_dict too
+    env = TransformedEnv(RandomEndEnv(), Compose(SkillPrior(10, seed=7), RewardSum()))
+    env_state = env.state_dict()
+    expected = env.transform[0].sample(16)
+    env2 = TransformedEnv(RandomEndEnv(), Compose(SkillPrior(10, seed=1), RewardSum()))
+    env2.load_state_dict(env_state)
+    assert torch.equal(env2.transform[0].sample(16), expected)
 
 
 def test_skill_constant_within_episode_and_resampled_on_partial_reset_under_collector():

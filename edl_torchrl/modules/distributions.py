@@ -75,11 +75,23 @@ class ScaledBeta(D.Independent):
     def rsample(self, sample_shape: torch.Size = torch.Size()) -> torch.Tensor:
         return self._to_action(self.base_dist.rsample(sample_shape))
 
+    def _log_beta_fn(self) -> torch.Tensor:
+        a, b = self.base_dist.concentration1, self.base_dist.concentration0
+        return torch.lgamma(a) + torch.lgamma(b) - torch.lgamma(a + b)
+
     def log_prob(self, value: torch.Tensor) -> torch.Tensor:
-        return super().log_prob(self._to_unit(value)) - self._log_scale_sum
+        # The Beta density written out (same value as Independent(Beta).log_prob, about half the autograd
+        # nodes of torch's Dirichlet-based path: this runs in every PPO minibatch).
+        u = self._to_unit(value)
+        a, b = self.base_dist.concentration1, self.base_dist.concentration0
+        log_density = (a - 1) * torch.log(u) + (b - 1) * torch.log1p(-u) - self._log_beta_fn()
+        return log_density.sum(-1) - self._log_scale_sum
 
     def entropy(self) -> torch.Tensor:
-        return super().entropy() + self._log_scale_sum
+        a, b = self.base_dist.concentration1, self.base_dist.concentration0
+        entropy = (self._log_beta_fn() - (a - 1) * torch.digamma(a) - (b - 1) * torch.digamma(b)
+                   + (a + b - 2) * torch.digamma(a + b))
+        return entropy.sum(-1) + self._log_scale_sum
 
     @property
     def mean(self) -> torch.Tensor:

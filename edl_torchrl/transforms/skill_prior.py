@@ -106,18 +106,14 @@ class SkillPrior(Transform):
         """log p(z) for indices ``skill_id`` (``-inf`` for excluded skills)."""
         return self.probs.log()[skill_id]
 
-    def state_dict(self, *args, **kwargs):
-        """Module state plus the generator state, so a resumed run draws the same skill sequence."""
-        state = super().state_dict(*args, **kwargs)
-        prefix = kwargs.get("prefix", args[1] if len(args) > 1 else "")
-        state[prefix + "generator_state"] = self.generator.get_state()
-        return state
+    def get_extra_state(self) -> dict:
+        """The generator state travels with ``state_dict`` (also when nested in a Compose / TransformedEnv),
+        so a resumed run draws the same skill sequence."""
+        return {"generator_state": self.generator.get_state()}
 
-    def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs):
-        gen_state = state_dict.pop(prefix + "generator_state", None)
-        if gen_state is not None:
-            self.generator.set_state(gen_state)
-        super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs)
+    def set_extra_state(self, state: dict) -> None:
+        if state and "generator_state" in state:
+            self.generator.set_state(state["generator_state"])
 
     # ------------------------------------------------------------------ env hooks
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
