@@ -444,13 +444,15 @@ class Maze:
     def sample_start(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
         """Start states (§2.4), [n, 2]: a uniform start cell plus an offset u ~ U([-0.5, 0.5]^2),
         kept only if ``move(s, 0.05 * sign(u))`` is unobstructed (a 0.05 margin from walls)."""
+        offsets = {}
+
         def draw(m: int) -> torch.Tensor:
             index = torch.randint(self.start_cells.shape[0], (m,), generator=generator, device=self.device)
-            self._last_offset = torch.rand((m, 2), generator=generator, device=self.device) - 0.5
-            return self.start_cells[index] + self._last_offset
+            offsets["last"] = torch.rand((m, 2), generator=generator, device=self.device) - 0.5
+            return self.start_cells[index] + offsets["last"]
 
         def accept(s: torch.Tensor) -> torch.Tensor:
-            _, blocked = self._move(s, START_MARGIN * torch.sign(self._last_offset), self._no_repulsion)
+            _, blocked = self._move(s, START_MARGIN * torch.sign(offsets["last"]), self._no_repulsion)
             return ~blocked
 
         return _rejection_sample(_check_count(n), draw, accept, 1000, "start rule")

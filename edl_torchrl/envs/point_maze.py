@@ -29,6 +29,12 @@ class PointMazeEnv(EnvBase):
       (``"start_state"`` is declared in the state spec, so ``TransformedEnv`` passes it on).
     * randomness (start states and the collision repulsion) comes from the env's own
       ``torch.Generator`` seeded by ``seed`` / ``set_seed``: the same seed gives the same rollout.
+    * ``"start_state"`` is also an output: each row's episode start, carried through the episode
+      (Sibling Rivalry's ``sibling_reset``). Like any TorchRL state key it is read back when a
+      tensordict holding it is passed to ``reset``; auto-resets (rollout, Collector) drop it, so
+      they sample fresh starts. ``env.positions`` always holds the true current state; a partial
+      ``reset`` whose input lacks ``"observation"`` returns TorchRL's merge of that input for the
+      rows that were not reset.
 
     Args:
         maze: a maze name (see ``edl_torchrl.envs.maze_names()``) or a :class:`Maze`.
