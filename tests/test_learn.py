@@ -10,6 +10,7 @@ from torchrl.objectives import A2CLoss
 
 from edl_torchrl.envs import PointMazeEnv, get_maze
 from edl_torchrl.modules import GaussianSkillModel, SkillDiscriminator, make_beta_actor, make_value_critic
+from edl_torchrl.objectives import SkillModelLoss
 from edl_torchrl.rewards import ForwardMIReward, ReverseMIReward
 from edl_torchrl.stages import LearnConfig, LearnResult, learn, sample_task_goals
 from edl_torchrl.stages.learn import _apply_final_bootstrap
@@ -87,7 +88,12 @@ def test_forward_mi_single_batch_with_a2c_and_result_round_trip(tmp_path):
     result = learn(env, actor, critic, config, reward=reward, loss_module=a2c)
     curve = result.per_epoch()
     assert curve["simulated_env_steps"] == curve["env_steps"]
-    assert curve["model_loss"][-1] < curve["model_loss"][0]
+    # the skill model fitted the visited states: lower error than an untrained one on fresh rollouts
+    with torch.no_grad():
+        data = env.rollout(50, actor, break_when_any_done=False).reshape(-1)
+        trained = SkillModelLoss(reward.skill_model)(data)["mse"]
+        untrained = SkillModelLoss(GaussianSkillModel(K))(data)["mse"]
+    assert trained < 0.5 * untrained, (trained, untrained)
     assert "eval_return" in result.history[1] and "eval_return" not in result.history[0]
     result.save(tmp_path)
     actor2, critic2 = make_beta_actor(2, K), make_value_critic(2 + K)
