@@ -325,7 +325,9 @@ class Maze:
         return 0.0
 
     def _move(self, pos: torch.Tensor, delta: torch.Tensor, rho_fn) -> tuple[torch.Tensor, torch.Tensor]:
-        """§2.3 on [N, 2] float32 tensors, no input checks. Returns (new_pos [N, 2], blocked [N] bool)."""
+        """§2.3 on [N, 2] float32 tensors, no input checks.
+
+        Returns (new_pos [N, 2], blocked [N]: 1.0 where the step hit a wall, else 0.0)."""
         # axis-major [2, N] layout: both axes in one op, per-axis constants broadcast as [2, 1]
         # (column copies are cheap; a [N, 2] transpose or [N, 2]-by-[2] broadcasting is not)
         axes_pos = torch.stack((pos[:, 0], pos[:, 1]))
@@ -334,7 +336,7 @@ class Maze:
         out = torch.empty_like(pos)
         out[:, 0] = axes_out[0]
         out[:, 1] = axes_out[1]
-        return out, blocked > 0
+        return out, blocked
 
     def _move_axes(self, pos: torch.Tensor, delta: torch.Tensor, rho_fn) -> tuple[torch.Tensor, torch.Tensor]:
         """The collision rule on axis-major [2, N] tensors (row 0 = x, row 1 = y): the hot path.
@@ -453,7 +455,7 @@ class Maze:
 
         def accept(s: torch.Tensor) -> torch.Tensor:
             _, blocked = self._move(s, START_MARGIN * torch.sign(offsets["last"]), self._no_repulsion)
-            return ~blocked
+            return blocked == 0
 
         return _rejection_sample(_check_count(n), draw, accept, 1000, "start rule")
 
