@@ -39,7 +39,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--no-progress", action="store_true")
     options = parser.add_argument_group("options (defaults = the reference, SMMConfig.for_maze)")
     options.add_argument("--num-envs", type=int, default=None, help="envs stepped together (1 = the reference)")
-    options.add_argument("--steps-per-epoch", type=int, default=None)
+    options.add_argument("--steps-per-epoch", type=int, default=None, help="env steps per epoch (1000)")
+    options.add_argument("--warmup-steps", type=int, default=None, help="transitions before updates (1000)")
     options.add_argument("--reward-mode", choices=["recompute", "frozen"], default=None,
                          help="recompute rewards at sample time (default) or freeze them at collection (reference)")
     options.add_argument("--shared-policy", action="store_true", help="one conditioned policy net (reference code)")
@@ -54,6 +55,7 @@ def parse_args(argv=None) -> argparse.Namespace:
 def make_config(args: argparse.Namespace) -> SMMConfig:
     overrides = {"epochs": args.epochs}
     for flag, field in (("num_envs", "num_envs"), ("steps_per_epoch", "steps_per_epoch"),
+                        ("warmup_steps", "warmup_steps"),
                         ("reward_mode", "reward_mode"), ("sac_loss", "sac_loss")):
         if getattr(args, flag) is not None:
             overrides[field] = getattr(args, flag)
@@ -93,11 +95,12 @@ def main(argv=None) -> dict:
     # figures: explored states by skill vs a random policy's; per-epoch curves
     fig, (left, right) = plt.subplots(1, 2, figsize=(9, 4.5))
     colors = skill_colors(config.num_skills)
+    alpha = 0.6 if smm.shape[0] <= 5000 else 0.15
     for k in range(config.num_skills):
         mine = smm["skill_id"] == k
-        plot_states(maze, smm["observation"][mine], ax=left, color=colors[k], alpha=0.2)
+        plot_states(maze, smm["observation"][mine], ax=left, color=colors[k], alpha=alpha, s=4)
     left.set_title(f"SMM buffer, epoch {final['states_epoch']} (coverage {final['cell_coverage']:.2f})")
-    plot_states(maze, random_states, ax=right, color="gray", alpha=0.2,
+    plot_states(maze, random_states, ax=right, color="gray", alpha=alpha, s=4,
                 title=f"random policy (coverage {final['random_cell_coverage']:.2f})")
     save_figure(fig, run / "states.png")
     curves = {key: [m[key] for m in artifact.metrics] for key in

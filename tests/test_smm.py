@@ -28,11 +28,12 @@ def _transitions(n: int, seed: int = 0, terminated_fraction: float = 0.0) -> Ten
     z = torch.randint(0, K, (n,), generator=g)
     onehot = F.one_hot(z, K).float()
     terminated = torch.rand(n, 1, generator=g) < terminated_fraction
+    done = terminated | (torch.rand(n, 1, generator=g) < terminated_fraction)  # truncations bootstrap
     return TensorDict({
         "observation": torch.rand(n, 2, generator=g) * 4, "skill": onehot, "skill_id": z,
         "action": torch.rand(n, 2, generator=g) * 1.9 - 0.95,
         "next": {"observation": torch.rand(n, 2, generator=g) * 4, "skill": onehot, "skill_id": z,
-                 "reward": torch.randn(n, 1, generator=g), "done": terminated, "terminated": terminated},
+                 "reward": torch.randn(n, 1, generator=g), "done": done, "terminated": terminated},
     }, batch_size=[n])
 
 
@@ -160,6 +161,9 @@ def test_recomputed_rewards_track_model_updates_and_frozen_ones_do_not():
         stored = batch.clone()
         sac_replay.extend(stored)
         assert len(aux_replay) == 64  # one storage
+        # the aux view never computes rewards: it returns what the storage holds
+        aux = aux_replay.sample()
+        torch.testing.assert_close(aux["next", "reward"], batch["next", "reward"][aux["index"]])
         with torch.no_grad():
             logits.logits.zero_()
         before = sac_replay.sample()
@@ -175,6 +179,25 @@ def test_recomputed_rewards_track_model_updates_and_frozen_ones_do_not():
         else:
             for sample in (before, after):  # the rewards stored at collection, whatever the model does
                 torch.testing.assert_close(sample["next", "reward"], batch["next", "reward"][sample["index"]])
+
+
+def test_stage_rewards_follow_the_aux_updates():
+    """In the stage's own wiring, an aux update changes the rewards the next SAC sample sees."""
+    from edl_torchrl.stages.explore import _SMMLearner
+
+    torch.manual_seed(0)
+    learner = _SMMLearner(SMMConfig(hidden=(32, 32), nu_density=0.0), "cpu")  # deterministic reward
+    sac_replay, aux_replay = make_smm_replay_buffers(learner.reward, 256, batch_size=256)
+    sac_replay.extend(_transitions(256))
+    with torch.no_grad():
+        log_q_before = learner.reward.terms(sac_replay.storage[:256])["discriminator"]
+    for _ in range(20):
+        learner.aux_update(aux_replay.sample())
+    sample = sac_replay.sample()
+    with torch.no_grad():
+        log_q_after = learner.reward.terms(sample)["discriminator"]
+    assert (log_q_after - log_q_before[sample["index"]]).abs().mean() > 1e-3
+    torch.testing.assert_close(sample["next", "reward"].squeeze(-1), log_q_after)  # the updated model's reward
 
 
 # ------------------------------------------------------------------------------------------ config / artifact

@@ -6,7 +6,9 @@ Two explorers feed the VQ-VAE (edl_reference.md §1, §2.4, §4.3):
   ``Maze.sample()``), optionally restricted by a user prior through rejection sampling
   (``train_vqvae.sample_dataset(condition_fn=...)``).
 * ``explore_smm``: State Marginal Matching with a mixture of skill-conditioned SAC policies; its replay
-  buffer's next states are the data set.
+  buffer's next states are the data set (snapshots every 5 epochs, selectable by epoch: the tree maze's
+  VQ-VAE uses epoch 5). ``SMMConfig`` holds the reference's settings (``SMMConfig.for_maze("tree")``).
+* ``explore_random``: a uniformly random policy's states, the baseline SMM is compared with.
 
 Both return / store a ``TensorDict`` of batch ``[N]`` holding ``"observation"`` ``[N, 2]``, saved on disk as
 a TensorDict memmap (``save_states`` / ``load_states``), which the discover stage reads.
@@ -450,6 +452,13 @@ def explore_smm(
         ``SACLoss`` bootstraps through, as the reference does with its time limit.
     With ``num_envs > 1`` the policy acting in the env lags up to ``num_envs`` updates behind (still one
     update per env step on average); ``num_envs=1`` is the reference's schedule.
+
+    Speed (one CPU thread): the updates dominate (the Collector costs ~1 ms per batched step, hence
+    ``num_envs=10``). ``sac_loss="fused"`` (:class:`~edl_torchrl.objectives.FusedSACLoss`, tested equal to
+    ``SACLoss``) removes the vmap / TensorDict overhead of ``SACLoss`` (~2.3x faster updates); Adam uses
+    PyTorch's fused kernel; the aux minibatch comes from a transform-free view of the same storage, so only
+    the SAC minibatch pays for the reward. ``separate_policies`` evaluates all K heads (4x the actor's
+    arithmetic of the shared network). ``benchmarks/smm_epoch.py`` prints the per-part costs.
 
     Args:
         maze: a maze name or ``Maze``.
