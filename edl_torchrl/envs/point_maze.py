@@ -111,7 +111,7 @@ class PointMazeEnv(EnvBase):
         self._start = torch.where(mask.unsqueeze(1), start, self._start)
         false = torch.zeros(n, 1, dtype=torch.bool, device=self.device)
         return TensorDict(
-            observation=self._pos, start_state=self._start,
+            observation=self._pos.clone(), start_state=self._start.clone(),  # the state stays private
             done=false, terminated=false.clone(), truncated=false.clone(),
             batch_size=self.batch_size, device=self.device,
         )
@@ -126,7 +126,7 @@ class PointMazeEnv(EnvBase):
         self._steps = self._steps + 1
         truncated = self._steps >= self.max_steps
         return TensorDict(
-            observation=self._pos,
+            observation=self._pos.clone(),  # in-place edits downstream must not reach the state
             reward=torch.zeros(self.num_envs, 1, device=self.device),
             done=truncated,
             terminated=torch.zeros_like(truncated),
