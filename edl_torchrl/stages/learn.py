@@ -413,12 +413,13 @@ def _set_mode(modules: Sequence[nn.Module | None], train: bool) -> None:
 
 
 def _loss_keys(loss_module: LossModule, batch: TensorDictBase) -> list:
-    """Entries the loss reads (plus the GAE outputs) so minibatches index only those."""
-    keys = set()
+    """Entries the loss reads, so minibatches index only those. The advantage and value target are
+    precomputed by the stage, so the ``("next", ...)`` entries a loss would need to estimate them are dropped."""
     try:
-        keys.update(loss_module.in_keys)
+        keys = set(loss_module.in_keys)
     except Exception:  # a custom loss without in_keys: keep everything
         return list(batch.keys(True, True))
+    keys = {k for k in keys if not (isinstance(k, tuple) and k[0] == "next")}
     keys.update(["advantage", "value_target", "state_value", "action_log_prob", "action"])
     present = set(batch.keys(True, True))
     return [k for k in keys if k in present]
