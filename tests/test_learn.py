@@ -181,3 +181,13 @@ def test_recipe_end_to_end_tiny_budget(tmp_path, method):
     assert metrics["per_epoch"]["epoch"] == [1]
     assert json.loads((out / "config.json").read_text())["method"] == method
     assert final["num_skills"] == 10
+
+
+def test_same_seed_same_run():
+    histories = []
+    for _ in range(2):
+        config = tiny_config(epochs=1, updates_per_epoch=2, eval_rollouts_per_skill=2)
+        env, actor, critic = build(config, seed=5)
+        result = learn(env, actor, critic, config, reward=ReverseMIReward(SkillDiscriminator(K), K))
+        histories.append({k: v for k, v in result.history[0].items() if "time" not in k})
+    assert histories[0] == histories[1]

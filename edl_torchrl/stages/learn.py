@@ -135,7 +135,8 @@ class LearnConfig:
         eval_start_state: None = the env's start rule (reference eval), "center", or a position [2].
         checkpoint_every: checkpoint every this many epochs (1); 0 disables.
         resume: continue from ``run_dir/checkpoints/last.pt`` when it exists.
-        seed: seeds torch's global RNG (policy sampling), the env, the skill prior and the samplers.
+        seed: seeds torch's global RNG (policy sampling), the env (``env.set_seed``) and the stage's minibatch
+            generator; a :class:`~edl_torchrl.transforms.SkillPrior` keeps the seed it was built with.
         logger: TorchRL logger backend ("csv", "tensorboard", "wandb", "mlflow", "none").
         progress: show a progress line on stderr.
     """
