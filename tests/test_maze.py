@@ -107,8 +107,7 @@ VECTORS = {
                ((0.2, -1.8), (0.95, -0.4), (1.15, -2.2)), ((0.3, 0.2), (0.9, 0.9), (0.495, 0.495)),
                ((1.0, -2.3), (0.5, -0.9), (1.5, -2.495)), ((1.9, -2.1), (0.9, 0.9), (2.495, -1.2)),
                ((3.9, -3.9), (0.9, -0.9), (4.495, -4.495)), ((3.0, -4.0), (0.9, 0.95), (3.9, -3.505)),
-               ((2.4, -0.2), (0.95, 0), (2.495, -0.2)),
-               ((0, -2), (0.95, 0.95), (0.95, -1.05))],  # the corner-cutting edge case of §2.3
+               ((2.4, -0.2), (0.95, 0), (2.495, -0.2))],
     "bottleneck": [((4.2, 1.0), (0.9, 0), (5.1, 1.0)), ((4.2, 2.0), (0.9, 0), (4.495, 2.0)),
                    ((4.2, 3.2), (0.9, 0.9), (4.495, 4.1)), ((6.2, 6.0), (0.9, 0.1), (6.495, 6.1))],
     "tree": [((0, 0), (0.9, -0.9), (0.495, -0.9)), ((0, -1.6), (0.3, -0.9), (0.3, -2.5)),
@@ -116,10 +115,20 @@ VECTORS = {
 }
 
 
+def test_corner_cutting_edge_case():
+    """§2.3's exact grid-corner tie: the reference cuts into a wall block, the default rule does not."""
+    start, delta = torch.tensor([[0.0, -2.0]]), torch.tensor([[0.95, 0.95]])
+    reference = get_maze("square", corner_rule="reference").move(start, delta, repulsion=0.005)
+    torch.testing.assert_close(reference, torch.tensor([[0.95, -1.05]]), atol=1e-5, rtol=0)
+    exact = get_maze("square").move(start, delta, repulsion=0.005)  # y crosses first, then the x wall
+    torch.testing.assert_close(exact, torch.tensor([[0.495, -1.05]]), atol=1e-5, rtol=0)
+
+
+@pytest.mark.parametrize("corner_rule", ["exact", "reference"])
 @pytest.mark.parametrize("name", list(VECTORS))
-def test_move_vectors(name):
+def test_move_vectors(name, corner_rule):
     start, delta, expected = (torch.tensor([v[i] for v in VECTORS[name]], dtype=torch.float32) for i in range(3))
-    result = get_maze(name).move(start, delta, repulsion=0.005)
+    result = get_maze(name, corner_rule=corner_rule).move(start, delta, repulsion=0.005)
     torch.testing.assert_close(result, expected, atol=1e-5, rtol=0)
     # random repulsion U[0, 0.01): within 0.011 per axis of the fixed-ρ result
     random_result = get_maze(name).move(start, delta, generator=torch.Generator().manual_seed(0))

@@ -54,12 +54,15 @@ class Maze:
         name: a label.
         device: where the tensors live.
         corner_rule: how ``move`` finds the cell the agent is in just before crossing a boundary.
-            ``"reference"`` (default, faithful to the original code, §2.3): ``round(pos + 0.999 r
-            delta)``; near a grid corner (when the two axes cross within ~0.1 % of the step of
-            each other) this can use the wrong cell, and the agent then passes through a wall
-            corner into a non-cell (about 1e-5 of random steps). ``"exact"``: the crossing order
-            decides (the other axis' cell has changed iff it crossed earlier; ties count as the
-            y crossing first), so walls are never crossed; otherwise identical.
+            ``"exact"`` (default): the crossing order decides (the other axis' cell has changed
+            iff it crossed earlier; ties count as the y crossing first), so walls are never
+            crossed; everywhere else identical to the reference. ``"reference"`` (the original
+            code, §2.3, for bit-level comparisons): ``round(pos + 0.999 r delta)``; near a grid
+            corner (when the two axes cross within ~0.1 % of the step of each other) this uses
+            the wrong cell and the agent passes through a wall corner (about 1.7e-5 of random
+            steps: in a 12.5M-step run some 200 steps would cross walls, e.g. leave the
+            bottleneck's start room without using the door). The default departs from the code
+            here because the paper's claims rest on walls being walls.
 
     Raises:
         ValueError: walls off the half-integer grid or not axis-aligned, cells that are not
@@ -75,7 +78,7 @@ class Maze:
         goal_cells: Sequence[Sequence[int]] | torch.Tensor | None = None,
         name: str = "custom",
         device: torch.device | str = "cpu",
-        corner_rule: str = "reference",
+        corner_rule: str = "exact",
     ) -> None:
         if corner_rule not in CORNER_RULES:
             raise ValueError(f"corner_rule must be one of {CORNER_RULES}, got {corner_rule!r}")
@@ -176,7 +179,7 @@ class Maze:
         start_xy: tuple[int, int] = (0, 0),
         name: str = "custom",
         device: torch.device | str = "cpu",
-        corner_rule: str = "reference",
+        corner_rule: str = "exact",
     ) -> Maze:
         """Build a maze from an ASCII map in the style of ``edl_reference.md`` §2.5.
 
@@ -671,7 +674,7 @@ def maze_names() -> list[str]:
     return list(LAYOUTS) + list(_ALIASES)
 
 
-def get_maze(name: str, device: torch.device | str = "cpu", corner_rule: str = "reference") -> Maze:
+def get_maze(name: str, device: torch.device | str = "cpu", corner_rule: str = "exact") -> Maze:
     """One of the paper's mazes by short name (``bottleneck``, ``square``, ``corridor``,
     ``corridor_left``, ``tree``) or reference name (``square_bottleneck``, ``square_a``, ...);
     ``corner_rule`` as in :class:`Maze`."""
