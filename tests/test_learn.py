@@ -191,3 +191,24 @@ def test_same_seed_same_run():
         result = learn(env, actor, critic, config, reward=ReverseMIReward(SkillDiscriminator(K), K))
         histories.append({k: v for k, v in result.history[0].items() if "time" not in k})
     assert histories[0] == histories[1]
+
+
+def test_input_normalisation_switch_accumulates_statistics_during_updates():
+    config = tiny_config(epochs=1, updates_per_epoch=2, eval_every=0)
+    env = TransformedEnv(PointMazeEnv("square", num_envs=config.env_rows(True), max_steps=50, seed=0),
+                         SkillPrior(K, seed=0))
+    actor = make_beta_actor(2, K, normalize_inputs=True)
+    critic = make_value_critic(2 + K, normalize_inputs=True)
+    reward = ReverseMIReward(SkillDiscriminator(K, normalize_inputs=True), K)
+    learn(env, actor, critic, config, reward=reward)
+    policy_norm = actor.module[0].module.body.normalizer
+    critic_norm = critic.module.normalizer
+    disc_norm = reward.discriminator.net.normalizer
+    frames = config.frames_per_batch
+    # the first collection (train mode) + every PPO minibatch forward (ppo_epochs passes per batch)
+    # (the Collector also probes the policy once on its 2N-row reset data)
+    assert policy_norm.count.item() == pytest.approx(0.01 + 2 * frames + 2 * config.ppo_epochs * frames,
+                                                     abs=2 * config.num_envs + 1)
+    assert critic_norm.count.item() == pytest.approx(0.01 + 2 * config.ppo_epochs * frames, abs=1)
+    assert disc_norm.count.item() == pytest.approx(0.01 + 2 * config.model_epochs * frames, abs=1)
+    assert not actor.training and (policy_norm.std >= 0.1 - 1e-6).all()

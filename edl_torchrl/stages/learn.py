@@ -63,7 +63,9 @@ Faithfulness switches (edl_reference §11), defaults follow the reference code
   ``entropy_coeff / action_dim`` to the default loss.
 * input normalisation (one-hot dims included, §3.2) is a module option (``make_beta_actor(...,
   normalize_inputs=True)``); the stage keeps modules in eval mode while collecting (train mode for the very
-  first batch) and in train mode during updates, which is when the reference's normaliser accumulates.
+  first batch) and in train mode during updates, which is when the reference's normaliser accumulates
+  (GAE's value pass always runs in eval mode: TorchRL vmaps it, and the reference's extra first-batch update
+  there is not reproduced).
 """
 from __future__ import annotations
 
@@ -602,6 +604,7 @@ def learn(
                     sums["train_return"] = sums.get("train_return", 0.0) + batch.get(("next", "reward")).sum(-2).mean()
                 with timer("gae"), torch.no_grad():
                     _apply_final_bootstrap(batch, config, completion_fn, maze, generator)
+                    _set_mode((critic,), False)  # GAE vmaps the critic: no running-normaliser update there
                     gae(batch)
                     if config.normalize_advantage:
                         adv = batch.get("advantage")
