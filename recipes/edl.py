@@ -40,7 +40,7 @@ from edl_torchrl.objectives.sibling_rivalry import SR_EPSILON, SR_HIDDEN_SIZES, 
 from edl_torchrl.rewards.edl import REWARD_NAMES, SUCCESS_RADIUS, make_edl_reward
 from edl_torchrl.stages.discover import DiscoverConfig, discover
 from edl_torchrl.stages.explore import explore_oracle, load_states, save_states
-from edl_torchrl.stages.learn import LearnConfig, LearnResult, SkillEvaluator, learn
+from edl_torchrl.stages.learn import LearnConfig, learn
 from edl_torchrl.utils import RunDir
 
 EXPLORERS = ("oracle", "smm")
@@ -71,6 +71,8 @@ def build_parser(description: str = __doc__, **defaults) -> argparse.ArgumentPar
     budget.add_argument("--hidden-layers", type=int, default=None,
                         help="hidden layers of policy/value (default: 3 for sr as the reference runs it, else 2)")
     budget.add_argument("--sr-epsilon", type=float, default=SR_EPSILON)
+    budget.add_argument("--skill-prior", default="used", choices=("used", "all"),
+                        help="sample the codes in use (default; dead codes never train) or all K (the reference)")
     budget.add_argument("--no-progress", action="store_true")
     p.set_defaults(**defaults)
     return p
@@ -98,7 +100,7 @@ def build_learner(args, maze, artifact):
     sr = args.reward == "sr"
     num_envs = 2 * args.num_pairs if sr else args.num_pairs
     env = TransformedEnv(PointMazeEnv(maze, num_envs=num_envs, max_steps=50, device=args.device, seed=args.seed),
-                         artifact.skill_prior(seed=args.seed, device=args.device))
+                         make_skill_prior(args, artifact, args.seed))
     reward = make_edl_reward(args.reward, artifact.vqvae).to(args.device)
     layers = args.hidden_layers or (len(SR_HIDDEN_SIZES) if sr else 2)
     hidden = (128,) * layers
@@ -111,27 +113,31 @@ def build_learner(args, maze, artifact):
 
 
 class EDLEvaluator:
-    """Per-epoch evaluation: coverage of R rollouts per used skill from the start cell's centre, and the return.
+    """Per-epoch evaluation: coverage of R rollouts per skill from the start cell's centre, and the return.
 
-    The return is the reference's ``cumulative_rew``: for sr, a0's return over 20 fresh sibling pairs; else
-    the mean intrinsic return of the skill rollouts.
+    The skills are the ones the prior samples (``--skill-prior``). The return is the reference's
+    ``cumulative_rew``: for sr, a0's return over ``R`` fresh sibling pairs; else the mean intrinsic return
+    of the skill rollouts.
     """
 
     def __init__(self, args, maze, artifact, env, reward):
-        self.coverage = SkillEvaluator(env, None if args.reward == "sr" else reward,
-                                       rollouts_per_skill=args.eval_rollouts, start_state="center", seed=args.seed)
-        self.skill_ids = artifact.used_codes
+        self.env, self.maze, self.seed, self.rollouts = env, maze, args.seed, args.eval_rollouts
+        self.reward = None if args.reward == "sr" else reward
+        self.skill_ids = eval_skills(args, artifact)
         self.pairs = None
         if args.reward == "sr":
             eval_env = TransformedEnv(PointMazeEnv(maze, num_envs=2 * args.eval_rollouts, device=args.device,
-                                                   seed=args.seed + 1),
-                                      artifact.skill_prior(seed=args.seed + 1, device=args.device))
+                                                   seed=args.seed + 1), make_skill_prior(args, artifact, args.seed + 1))
             self.pairs = SiblingRivalry(eval_env, reward, epsilon=args.sr_epsilon, seed=args.seed + 1)
 
     def __call__(self, actor, epoch: int) -> dict:
-        metrics = self.coverage(actor, epoch)
+        seed = self.seed + 1 + 1000 * epoch  # per-epoch seeds: identical numbers after a resume
+        rollouts = rollout_skills(actor, self.env, rollouts_per_skill=self.rollouts, skill_ids=self.skill_ids,
+                                  start_state="center", reward=self.reward, seed=seed, keep_data=False)
+        metrics = {"cell_coverage": rollouts.coverage(self.maze), "final_spread": float(rollouts.final_spread().mean())}
+        if rollouts.returns is not None:
+            metrics["eval_return"] = float(rollouts.returns.mean())
         if self.pairs is not None:
-            seed = self.coverage.seed + 1 + 1000 * epoch  # per-epoch seeds: identical after a resume
             self.pairs.generator.manual_seed(seed)
             self.pairs.prior.set_seed(seed)
             self.pairs.env.set_seed(seed)
@@ -143,6 +149,15 @@ class EDLEvaluator:
         return metrics
 
 
+def make_skill_prior(args, artifact, seed: int):
+    """EDL's skill prior: codebook vectors as skills, uniform over the codes in use (or all K: ``--skill-prior all``)."""
+    return artifact.skill_prior(seed=seed, only_used=args.skill_prior == "used", device=args.device)
+
+
+def eval_skills(args, artifact) -> list[int]:
+    return artifact.used_codes if args.skill_prior == "used" else list(range(artifact.num_codes))
+
+
 def learn_config(args, source) -> LearnConfig:
     overrides = source.learn_overrides if source is not None else {}
     return LearnConfig(epochs=args.epochs, updates_per_epoch=args.updates_per_epoch, num_envs=args.num_pairs,
@@ -151,7 +166,7 @@ def learn_config(args, source) -> LearnConfig:
 
 def evaluate(args, maze, artifact, env, reward, actor, run: RunDir) -> dict:
     """Stage 4. Rollouts from the start cell's centre, coverage and the figures."""
-    rollouts = rollout_skills(actor, env, rollouts_per_skill=args.eval_rollouts, skill_ids=artifact.used_codes,
+    rollouts = rollout_skills(actor, env, rollouts_per_skill=args.eval_rollouts, skill_ids=eval_skills(args, artifact),
                               start_state="center", seed=args.seed, keep_data=False)
     inside = START_ROOMS.get(maze.name)
     metrics = rollouts.to_dict(maze, inside=inside, mutual_information=True)

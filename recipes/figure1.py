@@ -92,7 +92,9 @@ def load_policy(method: str, path: Path, device):
         recipe = json.loads((path / "config.json").read_text()).get("recipe", {})
         layers = recipe.get("hidden_layers") or (3 if recipe.get("reward", "sr") == "sr" else 2)
         actor = make_beta_actor(2, artifact.vqvae.code_size, (128,) * layers, device=device)
-        prior, skill_ids = artifact.skill_prior(seed=0, device=device), artifact.used_codes
+        only_used = recipe.get("skill_prior", "used") == "used"
+        prior = artifact.skill_prior(seed=0, only_used=only_used, device=device)
+        skill_ids = artifact.used_codes if only_used else list(range(artifact.num_codes))
         state = torch.load(path / "policy" / "learn.pt", map_location=device, weights_only=False)
     else:
         config = json.loads((path / "config.json").read_text())
