@@ -87,6 +87,8 @@ def main(argv=None) -> dict:
         "state_entropy": state_entropy(smm["observation"], maze),
         "random_cell_coverage": cell_coverage(random_states, maze),
         "random_state_entropy": state_entropy(random_states, maze),
+        "cell_entropy": state_entropy(smm["observation"], maze, bins_per_cell=1),
+        "random_cell_entropy": state_entropy(random_states, maze, bins_per_cell=1),
         "wall_time": sum(m["epoch_time"] for m in artifact.metrics),
         "config": dataclasses.asdict(config),
     }

@@ -236,9 +236,13 @@ def test_smm_explores_more_than_a_random_policy(tiny_run):
     random_states = explore_random("bottleneck", num_steps=smm_states.shape[0], seed=0)["observation"]
     assert smm_states.shape == random_states.shape == (1800, 2)
     smm_cov, random_cov = cell_coverage(smm_states, maze), cell_coverage(random_states, maze)
-    smm_h, random_h = state_entropy(smm_states, maze), state_entropy(random_states, maze)
+    # entropy of the per-cell histogram: at this tiny budget the finer 4x4-per-cell histogram is dominated by
+    # where inside a cell states pile up (walls), the per-cell one by how evenly the maze is visited
+    smm_h, random_h = state_entropy(smm_states, maze, 1), state_entropy(random_states, maze, 1)
     assert smm_cov > random_cov + 0.05, (smm_cov, random_cov)
-    assert smm_h > random_h, (smm_h, random_h)
+    assert smm_h > random_h + 0.05, (smm_h, random_h)
+    # the skills became distinguishable (chance: 1/K)
+    assert artifact.metrics[-1]["discriminator_accuracy"] > 0.4
 
 
 def test_run_resumes_and_writes_its_artifacts(tiny_run):

@@ -579,5 +579,7 @@ def _epoch_metrics(learner: _SMMLearner, storage, size: int, maze, cell_coverage
     states = storage[:size].get(("next", "observation"))
     metrics = learner.pop_stats()
     metrics.update(buffer_size=size, cell_coverage=cell_coverage(states, maze),
-                   state_entropy=state_entropy(states, maze), max_state_entropy=max_state_entropy(maze))
+                   state_entropy=state_entropy(states, maze), max_state_entropy=max_state_entropy(maze),
+                   cell_entropy=state_entropy(states, maze, bins_per_cell=1),
+                   max_cell_entropy=max_state_entropy(maze, bins_per_cell=1))
     return metrics
