@@ -66,6 +66,17 @@ Faithfulness switches (edl_reference §11), defaults follow the reference code
   first batch) and in train mode during updates, which is when the reference's normaliser accumulates
   (GAE's value pass always runs in eval mode: TorchRL vmaps it, and the reference's extra first-batch update
   there is not reproduced).
+
+Performance (one thread; ``python benchmarks/ppo_epoch.py`` prints the breakdown)
+--------------------------------------------------------------------------------
+A reference epoch is 50 collections of 2 x 50 episodes (5000 batched env steps), 2000 reward-model and
+2000 PPO minibatch steps. Measured 13.9 s per epoch on the shared 2-core dev box (the original: 285-309 s):
+PPO 7.0 s (3.5 ms per ClipPPOLoss step: about half is the two MLPs' forward/backward and the Beta math, half
+TorchRL/TensorDict dispatch), collection 4.0 s (the Collector with the Beta actor, 80 ms per 100 x 50
+batch), reward model 2.4 s, GAE + relabelling 0.5 s, evaluation 0.1 s. What the stage does to get there:
+batches A and B from one 2N-env collection; minibatches indexed from one permutation of a contiguous batch
+holding only the keys the loss reads; ``functional=False`` losses without the explained-variance pass; fused
+Adam; ``zero_grad(set_to_none=True)``; a written-out Beta log-density and entropy in ``ScaledBeta``.
 """
 from __future__ import annotations
 
