@@ -554,7 +554,9 @@ def explore_smm(
                         else:
                             artifact.snapshots[epoch] = states
                     if run is not None:
-                        run.append_epoch_metrics(metrics)
+                        # the whole per-epoch lists (a resumed run rewrites them from its checkpoint)
+                        run.update_metrics({"per_epoch": {key: [m.get(key) for m in artifact.metrics]
+                                                          for key in artifact.metrics[-1]}})
                         save_states(storage[: len(replay)], run / "replay_buffer")
                         save_checkpoint(checkpoint_path, learner=learner, sac_optim=learner.sac_optim,
                                         aux_optim=learner.aux_optim, epoch=epoch, metrics=artifact.metrics,
