@@ -67,6 +67,13 @@ Faithfulness switches (edl_reference §11), defaults follow the reference code
   (GAE's value pass always runs in eval mode: TorchRL vmaps it, and the reference's extra first-batch update
   there is not reproduced).
 
+Per-epoch metrics (``LearnResult.history``, ``metrics.json["per_epoch"]``, logger tags ``train/``, ``eval/``,
+``time/``): ``train_return`` (mean intrinsic episode return of the PPO batches), the loss module's and the
+model loss's scalars (last minibatch of each update, averaged over the epoch; the model's ``accuracy`` /
+``mse`` are renamed ``disc_accuracy`` / ``model_loss``), the evaluator's ``eval_return``, ``cell_coverage``,
+``final_spread``, ``env_steps`` (PPO-batch transitions, what the reference reports), ``simulated_env_steps``
+(batch A included), ``wall_time``, ``epoch_time`` and ``time_<section>`` seconds.
+
 Performance (one thread; ``python benchmarks/ppo_epoch.py`` prints the breakdown)
 --------------------------------------------------------------------------------
 A reference epoch is 50 collections of 2 x 50 episodes (5000 batched env steps), 2000 reward-model and
