@@ -61,10 +61,12 @@ def build_parser(description: str = __doc__, **defaults) -> argparse.ArgumentPar
     p.add_argument("--epochs", type=int, default=50, help="Learn epochs (paper budget: 50)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu")
-    p.add_argument("--out", default=None, help="run directory (default runs/edl_<reward>_<maze>_s<seed>)")
+    p.add_argument("--out", default=None,
+                   help="run directory (default runs/edl_<reward>_<maze>_s<seed>; edl_bottleneck.py: runs/edl_bottleneck_s<seed>)")
     budget = p.add_argument_group("budget overrides (defaults = the reference; lower them for quick runs / tests)")
     budget.add_argument("--num-samples", type=int, default=4096, help="oracle states for the VQ-VAE")
     budget.add_argument("--vqvae-iterations", type=int, default=50_000)
+    budget.add_argument("--compile-vqvae", action="store_true", help="torch.compile the VQ-VAE step (~20%% faster)")
     budget.add_argument("--updates-per-epoch", type=int, default=50)
     budget.add_argument("--num-pairs", type=int, default=50, help="episodes (SR: sibling pairs) per PPO batch")
     budget.add_argument("--eval-rollouts", type=int, default=20, help="rollouts per skill in evaluations")
@@ -150,7 +152,7 @@ class EDLEvaluator:
 
 
 def make_skill_prior(args, artifact, seed: int):
-    """EDL's skill prior: codebook vectors as skills, uniform over the codes in use (or all K: ``--skill-prior all``)."""
+    """EDL's skill prior: the codebook vectors as skills, uniform over the codes in use (``--skill-prior all``: all K)."""
     return artifact.skill_prior(seed=seed, only_used=args.skill_prior == "used", device=args.device)
 
 
@@ -205,8 +207,9 @@ def run(args) -> dict:
 
     # 2. Discover ------------------------------------------------------------------------------------
     tic = time.perf_counter()
-    artifact = discover(states, DiscoverConfig(num_iterations=args.vqvae_iterations), run_dir=run_dir / "discover",
-                        device=args.device, seed=args.seed, maze=maze, progress=not args.no_progress)
+    discover_config = DiscoverConfig(num_iterations=args.vqvae_iterations, compile=args.compile_vqvae)
+    artifact = discover(states, discover_config, run_dir=run_dir / "discover", device=args.device, seed=args.seed,
+                        maze=maze, progress=not args.no_progress)
     run_dir.mark_stage_done("discover", **{k: v for k, v in artifact.summary().items() if k != "centroids"})
     run_dir.update_metrics({"discover": artifact.summary()})
     times["discover"] = time.perf_counter() - tic
