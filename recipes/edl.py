@@ -62,7 +62,8 @@ def build_parser(description: str = __doc__, **defaults) -> argparse.ArgumentPar
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu")
     p.add_argument("--out", default=None,
-                   help="run directory (default runs/edl_<reward>_<maze>_s<seed>; edl_bottleneck.py: runs/edl_bottleneck_s<seed>)")
+                   help="run directory (default runs/edl_<reward>_<maze>_s<seed>; "
+                        "edl_bottleneck.py: runs/edl_bottleneck_s<seed>)")
     budget = p.add_argument_group("budget overrides (defaults = the reference; lower them for quick runs / tests)")
     budget.add_argument("--num-samples", type=int, default=4096, help="oracle states for the VQ-VAE")
     budget.add_argument("--vqvae-iterations", type=int, default=50_000)
@@ -152,7 +153,7 @@ class EDLEvaluator:
 
 
 def make_skill_prior(args, artifact, seed: int):
-    """EDL's skill prior: the codebook vectors as skills, uniform over the codes in use (``--skill-prior all``: all K)."""
+    """EDL's skill prior: codebook vectors as skills, uniform over the codes in use (``--skill-prior all``: K)."""
     return artifact.skill_prior(seed=seed, only_used=args.skill_prior == "used", device=args.device)
 
 
