@@ -105,6 +105,19 @@ def test_fused_sac_loss_matches_torchrl_sac_loss(separate):
         torch.testing.assert_close(param.grad, ref_grads[name].grad, rtol=1e-4, atol=1e-6, msg=name)
 
 
+def test_fused_sac_loss_follows_the_module_to_a_new_dtype():
+    """``.to()`` replaces the parameter tensors; the fused actor path must use the moved ones."""
+    loss = FusedSACLoss(make_mixture_actor(K), make_q_critic(K), num_qvalue_nets=2, fixed_alpha=True,
+                        loss_function="l2")
+    loss.make_value_estimator(gamma=0.99)
+    loss = loss.to(torch.float64)
+    out = loss(_transitions(8).apply(lambda t: t.double() if t.is_floating_point() else t))
+    assert out["loss_actor"].dtype == torch.float64
+    out["loss_actor"].backward()
+    head = loss.actor_network.module[0].module.net
+    assert head.weights[0].dtype == torch.float64 and head.weights[0].grad is not None
+
+
 def test_fused_sac_loss_rejects_unsupported_networks():
     actor, qvalue = make_mixture_actor(K), make_q_critic(K)
     with pytest.raises(ValueError, match="loss_function"):
