@@ -37,13 +37,15 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--out", default=None, help="run directory (default runs/smm_<maze>_s<seed>)")
     parser.add_argument("--logger", default="csv", choices=["csv", "tensorboard", "wandb", "mlflow", "none"])
     parser.add_argument("--no-progress", action="store_true")
-    options = parser.add_argument_group("options (defaults = the reference, SMMConfig.for_maze)")
-    options.add_argument("--num-envs", type=int, default=None, help="envs stepped together (1 = the reference)")
+    options = parser.add_argument_group("options (defaults: SMMConfig.for_maze; the reference's choice per flag)")
+    options.add_argument("--num-envs", type=int, default=None,
+                         help="envs stepped together, one update per env step on average (10; reference 1)")
     options.add_argument("--steps-per-epoch", type=int, default=None, help="env steps per epoch (1000)")
     options.add_argument("--warmup-steps", type=int, default=None, help="transitions before updates (1000)")
     options.add_argument("--reward-mode", choices=["recompute", "frozen"], default=None,
                          help="recompute rewards at sample time (default) or freeze them at collection (reference)")
-    options.add_argument("--shared-policy", action="store_true", help="one conditioned policy net (reference code)")
+    options.add_argument("--shared-policy", action="store_true",
+                         help="one policy net conditioned on the skill (reference code) instead of K stacked nets")
     options.add_argument("--paper-networks", action="store_true", help="2 hidden layers (Table 4) instead of 3")
     options.add_argument("--sac-loss", choices=["fused", "torchrl"], default=None)
     args = parser.parse_args(argv)
