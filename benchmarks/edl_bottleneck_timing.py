@@ -117,10 +117,15 @@ def main(argv=None) -> None:
     artifact = discover(states, DiscoverConfig(num_iterations=args.vqvae_iterations), seed=0, progress=False)
     vq_step = (time.perf_counter() - tic) / args.vqvae_iterations
     rows.append(("VQ-VAE fit (50k steps)", vq_step * 50_000, vqvae_floor() * 50_000, "per run"))
-    if args.compile_vqvae:
-        tic = time.perf_counter()
-        discover(states, DiscoverConfig(num_iterations=args.vqvae_iterations, compile=True), seed=0, progress=False)
-        rows.append(("VQ-VAE fit, compiled", (time.perf_counter() - tic) / args.vqvae_iterations * 50_000,
+    if args.compile_vqvae:  # a cold and a warm short run (compile cost), then a long warm run (step time)
+        elapsed = []
+        for n in (100, 100, args.vqvae_iterations):
+            tic = time.perf_counter()
+            discover(states, DiscoverConfig(num_iterations=n, compile=True), seed=0, progress=False)
+            elapsed.append(time.perf_counter() - tic)
+        step = (elapsed[2] - elapsed[1]) / (args.vqvae_iterations - 100)
+        compile_cost = max(elapsed[0] - 100 * step, 0.0)
+        rows.append((f"VQ-VAE fit, compiled (incl. {compile_cost:.0f} s compile)", compile_cost + step * 50_000,
                      rows[-1][2], "per run"))
 
     recipe_args = build_parser(maze="bottleneck", reward="sr").parse_args(["--no-progress"])
