@@ -565,11 +565,16 @@ def learn(
         run.save_config({**run.read_config(), "learn": dataclasses.asdict(config)})
 
     timer = SectionTimer(device=device)
-    total_frames = config.epochs * config.updates_per_epoch * config.frames_per_batch
-    progress = Progress(total_frames, unit="steps", desc="learn", initial=env_steps, disable=not config.progress)
+    # the progress line counts simulated env steps (batch A and excluded sibling episodes included)
+    per_update = int(getattr(source, "frames_per_batch", config.frames_per_batch))
+    if model_loss is not None and config.two_batch and per_update == config.frames_per_batch:
+        per_update *= 2  # batch A comes from a second collection
+    total_frames = config.epochs * config.updates_per_epoch * per_update
+    progress = Progress(total_frames, unit="steps", desc="learn", initial=simulated_steps, disable=not config.progress)
     modules = (actor, critic, model)
     batch_keys = None
     start_time = time.perf_counter() - wall_offset
+    progress_steps = simulated_steps
 
     def collect() -> TensorDictBase:
         nonlocal first_collection, simulated_steps
@@ -577,7 +582,7 @@ def learn(
         first_collection = False
         with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
             batch = source.collect(actor)
-        simulated_steps += batch.numel()
+        simulated_steps += int(getattr(source, "frames_per_batch", batch.numel()))  # SR: excluded siblings too
         return batch
 
     def train_model(batch: TensorDictBase, sums: dict) -> None:
@@ -647,7 +652,8 @@ def learn(
                     for key, value in _scalar_metrics(out).items():
                         sums[key] = sums.get(key, 0.0) + value
                 env_steps += batch.numel()
-                progress.update(batch.numel(), epoch=f"{epoch + 1}/{config.epochs}")
+                progress.update(simulated_steps - progress_steps, epoch=f"{epoch + 1}/{config.epochs}")
+                progress_steps = simulated_steps
 
             n = config.updates_per_epoch
             metrics = {key: float(value) / n for key, value in sums.items()}
