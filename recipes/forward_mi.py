@@ -1,106 +1,22 @@
 """Forward-MI (DADS-like) baseline: PPO skills rewarded by log q(s'|z) - log (1/K sum_i q(s'|z_i)) (§4.2).
 
-The skill model is the reference's state-only unit-variance Gaussian q(s'|z) = N(mu(z), 1/2); the reward
-uses logsumexp (the reference exponentiates and underflows far from the skill means).
-
     python recipes/forward_mi.py --maze bottleneck --epochs 50 --seed 0
 
-Writes into ``--out`` (default ``runs/forward_mi_<maze>_s<seed>``): ``config.json``, ``metrics.json``
-(per-epoch curves and final values: cell coverage, eval return, skill-model loss, I(S;Z) estimate),
-``skills.png`` (20 stochastic rollouts per skill from a fixed start), ``random_states.png`` (states of an
-untrained policy, 100 rollouts per skill), ``curves.png``, TorchRL CSV logs and checkpoints. Re-running with
-the same ``--out`` resumes from the last checkpoint.
+The skill model is the reference's state-only unit-variance Gaussian q(s'|z) = N(mu(z), 1/2); the reward
+uses logsumexp (the reference exponentiates and underflows far from the skill means). The steps are in
+``recipes/mi_baseline.py``; outputs go to ``runs/forward_mi_<maze>_s<seed>`` by default.
 """
 from __future__ import annotations
 
-import argparse
-import dataclasses
+import sys
+from pathlib import Path
 
-import torch
-from torchrl.envs import TransformedEnv
-
-from edl_torchrl.envs import PointMazeEnv, get_maze, maze_names
-from edl_torchrl.eval import plot_curves, plot_skills, plot_states, save_figure
-from edl_torchrl.eval.rollouts import rollout_skills
-from edl_torchrl.modules import GaussianSkillModel, make_beta_actor, make_value_critic
-from edl_torchrl.rewards import ForwardMIReward
-from edl_torchrl.stages import LearnConfig, learn
-from edl_torchrl.transforms import SkillPrior
-from edl_torchrl.utils import RunDir, seed_everything
-
-METHOD = "forward_mi"
-
-
-def parse_args(argv=None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--maze", default="bottleneck", choices=maze_names())
-    parser.add_argument("--epochs", type=int, default=50, help="training epochs (paper budget: 50)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--device", default="cpu")
-    parser.add_argument("--out", default=None, help="run directory (default runs/<method>_<maze>_s<seed>)")
-    parser.add_argument("--skills", type=int, default=10)
-    parser.add_argument("--logger", default="csv", choices=["csv", "tensorboard", "wandb", "mlflow", "none"])
-    parser.add_argument("--no-progress", action="store_true")
-    budget = parser.add_argument_group("budget (defaults = the reference; smaller values for smoke tests)")
-    budget.add_argument("--updates-per-epoch", type=int, default=50)
-    budget.add_argument("--num-envs", type=int, default=50, help="episodes per PPO batch")
-    budget.add_argument("--eval-rollouts", type=int, default=20, help="rollouts per skill in evaluations/plots")
-    args = parser.parse_args(argv)
-    if args.epochs < 1 or args.skills < 2:
-        parser.error("--epochs must be >= 1 and --skills >= 2")
-    return args
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import mi_baseline  # noqa: E402
 
 
 def main(argv=None) -> dict:
-    args = parse_args(argv)
-    torch.set_num_threads(1)
-    run = RunDir(args.out or f"runs/{METHOD}_{args.maze}_s{args.seed}")
-    seed_everything(args.seed)
-    k, maze = args.skills, get_maze(args.maze)
-    normalize = "tree" in args.maze  # the reference turns input normalisation on only for the tree maze (§8.1)
-    config = LearnConfig(epochs=args.epochs, updates_per_epoch=args.updates_per_epoch, num_envs=args.num_envs,
-                         eval_rollouts_per_skill=args.eval_rollouts, seed=args.seed, logger=args.logger,
-                         progress=not args.no_progress)
-    run.save_config({"method": METHOD, **vars(args), "normalize_inputs": normalize, "learn": dataclasses.asdict(config)})
-
-    # env with the skill prior, Beta policy, critic, and the skill model's reward
-    env = TransformedEnv(PointMazeEnv(maze, num_envs=config.env_rows(trains_model=True), max_steps=config.max_steps,
-                                      device=args.device, seed=args.seed),
-                         SkillPrior(k, seed=args.seed, device=args.device))
-    actor = make_beta_actor(2, k, normalize_inputs=normalize, device=args.device)
-    critic = make_value_critic(2 + k, normalize_inputs=normalize, device=args.device)
-    untrained_actor = make_beta_actor(2, k, device=args.device)
-    reward = ForwardMIReward(GaussianSkillModel(k, normalize_inputs=normalize, device=args.device), k).to(args.device)
-
-    # learn: skill model on batch A, PPO on batch B, evaluation every epoch, checkpoints
-    result = learn(env, actor, critic, config, reward=reward, run_dir=run, device=args.device)
-    result.save(run / "learn")
-
-    # evaluate: stochastic rollouts from a fixed start (the notebook's s0 for the square maze)
-    start = [0.0, -0.5] if args.maze in ("square", "square_a") else "center"
-    rollouts = rollout_skills(actor, env, rollouts_per_skill=args.eval_rollouts, start_state=start, reward=reward,
-                              seed=args.seed)
-    final = rollouts.to_dict(maze, mutual_information=True)
-    final.update(model_loss=result.final.get("model_loss"), env_steps=result.final.get("env_steps"),
-                 wall_time=result.final.get("wall_time"))
-    run.update_metrics({"evaluation": final})
-
-    final["skill_means"] = reward.skill_model.means().detach().tolist()  # the method's "goal states" (Appendix Fig. 7)
-    run.update_metrics({"evaluation": {"skill_means": final["skill_means"]}})
-
-    # figures: skills, states of an untrained policy (Appendix D), learning curves
-    save_figure(plot_skills(maze, rollouts.positions, title=f"{METHOD} ({args.maze})").figure, run / "skills.png")
-    random_rollouts = rollout_skills(untrained_actor, env, rollouts_per_skill=5 * args.eval_rollouts,
-                                     start_state=start, seed=args.seed)
-    save_figure(plot_states(maze, random_rollouts.positions.reshape(-1, 2), title="random policy").figure,
-                run / "random_states.png")
-    curves = result.per_epoch()
-    keys = [key for key in ("eval_return", "cell_coverage", "model_loss", "train_return") if key in curves]
-    save_figure(plot_curves(curves, keys=keys, x_key="epoch"), run / "curves.png")
-    print(f"{METHOD} {args.maze}: coverage {final['cell_coverage']:.3f}, return {final['mean_return']:.1f} "
-          f"(max {50 * torch.log(torch.tensor(float(k))).item():.1f}), I(S;Z) {final['mi']:.2f} / {final['mi_log_k']:.2f} "
-          f"-> {run.path}")
-    return final
+    return mi_baseline.main(argv, method="forward_mi", description=__doc__.splitlines()[0])
 
 
 if __name__ == "__main__":
