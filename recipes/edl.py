@@ -76,6 +76,8 @@ def build_parser(description: str = __doc__, **defaults) -> argparse.ArgumentPar
     budget.add_argument("--sr-epsilon", type=float, default=SR_EPSILON)
     budget.add_argument("--skill-prior", default="used", choices=("used", "all"),
                         help="sample the codes in use (default; dead codes never train) or all K (the reference)")
+    budget.add_argument("--advantage-norm", default="batch", choices=("batch", "skill"),
+                        help="normalise advantages over the batch (the reference) or per skill (ablation)")
     budget.add_argument("--no-progress", action="store_true")
     p.set_defaults(**defaults)
     return p
@@ -164,7 +166,8 @@ def eval_skills(args, artifact) -> list[int]:
 def learn_config(args, source) -> LearnConfig:
     overrides = source.learn_overrides if source is not None else {}
     return LearnConfig(epochs=args.epochs, updates_per_epoch=args.updates_per_epoch, num_envs=args.num_pairs,
-                       seed=args.seed, progress=not args.no_progress, **overrides)
+                       seed=args.seed, progress=not args.no_progress,
+                       normalize_advantage_per_skill=args.advantage_norm == "skill", **overrides)
 
 
 def evaluate(args, maze, artifact, env, reward, actor, run: RunDir) -> dict:

@@ -212,3 +212,20 @@ def test_input_normalisation_switch_accumulates_statistics_during_updates():
     assert critic_norm.count.item() == pytest.approx(0.01 + 2 * config.ppo_epochs * frames, abs=1)
     assert disc_norm.count.item() == pytest.approx(0.01 + 2 * config.model_epochs * frames, abs=1)
     assert not actor.training and (policy_norm.std >= 0.1 - 1e-6).all()
+
+
+def test_per_skill_advantage_normalisation_gives_each_skill_zero_mean_unit_std():
+    from tensordict import TensorDict
+
+    from edl_torchrl.stages.learn import _normalize_advantage
+
+    skill_id = torch.tensor([[0, 0, 0], [1, 1, 1], [0, 0, 0], [2, 2, 2]])
+    advantage = torch.tensor([[1.0, 2.0, 3.0], [100.0, 110.0, 120.0], [4.0, 5.0, 6.0], [7.0, 7.0, 7.0]]).unsqueeze(-1)
+    batch = TensorDict(skill_id=skill_id, advantage=advantage, batch_size=[4, 3])
+    normed = _normalize_advantage(batch, per_skill=True).squeeze(-1)
+    for k in (0, 1):
+        values = normed[skill_id == k]
+        assert values.mean().abs() < 1e-5 and (values.std(correction=0) - 1).abs() < 1e-4
+    assert torch.allclose(normed[skill_id == 2], torch.zeros(3))  # constant advantage: centred, no blow-up
+    whole = _normalize_advantage(batch, per_skill=False)
+    assert whole.mean().abs() < 1e-5 and not torch.allclose(whole, normed.unsqueeze(-1))

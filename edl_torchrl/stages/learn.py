@@ -140,6 +140,8 @@ class LearnConfig:
         clip_epsilon: PPO clip (0.2, the reference default).
         critic_coeff: value-loss weight (0.5 x mean squared error).
         normalize_advantage: normalise advantages once per batch (population std + 1e-8).
+        normalize_advantage_per_skill: normalise within each skill's transitions instead (not in the
+            reference; an ablation: with one scale for the batch, skills with large returns dominate it).
         final_bootstrap: "task_goal" (reference MI leak), "always", or "never" (see module doc).
         goal_threshold: success radius for the task-goal / completion test (0.15).
         goal_margin: margin of task-goal points inside their goal cell (0.175, §2.4 for "square*" mazes).
@@ -175,6 +177,7 @@ class LearnConfig:
     clip_epsilon: float = 0.2
     critic_coeff: float = 0.5
     normalize_advantage: bool = True
+    normalize_advantage_per_skill: bool = False
     final_bootstrap: str = "task_goal"
     goal_threshold: float = 0.15
     goal_margin: float = 0.175
@@ -398,6 +401,24 @@ def _minibatches(flat: TensorDictBase, num: int, generator: torch.Generator) -> 
     if perm.device != flat.device:
         perm = perm.to(flat.device)
     return [flat[perm[i * size:(i + 1) * size]] for i in range(num)]
+
+
+def _normalize_advantage(batch: TensorDictBase, per_skill: bool) -> torch.Tensor:
+    """(A - mean) / (population std + 1e-8) over the whole batch (the reference), or within each skill's
+    transitions (``per_skill``: skills whose returns vary little keep gradients of the same scale)."""
+    adv = batch.get("advantage")
+    if not per_skill:
+        return (adv - adv.mean()) / (adv.std(correction=0) + 1e-8)
+    if "skill_id" not in batch.keys():
+        raise KeyError("normalize_advantage_per_skill needs the batch's 'skill_id' (a SkillPrior in the env)")
+    ids = batch.get("skill_id").reshape(-1)
+    flat = adv.reshape(-1)
+    num = int(ids.max()) + 1
+    count = torch.bincount(ids, minlength=num).clamp(min=1).to(flat.dtype)
+    mean = torch.zeros(num, dtype=flat.dtype, device=flat.device).index_add_(0, ids, flat) / count
+    centred = flat - mean[ids]
+    var = torch.zeros_like(mean).index_add_(0, ids, centred.square()) / count
+    return (centred / (var[ids].sqrt() + 1e-8)).reshape(adv.shape)
 
 
 def _sum_losses(out: TensorDictBase) -> torch.Tensor:
@@ -630,8 +651,7 @@ def learn(
                     _set_mode((critic,), False)  # GAE vmaps the critic: no running-normaliser update there
                     gae(batch)
                     if config.normalize_advantage:
-                        adv = batch.get("advantage")
-                        batch.set("advantage", (adv - adv.mean()) / (adv.std(correction=0) + 1e-8))
+                        batch.set("advantage", _normalize_advantage(batch, config.normalize_advantage_per_skill))
                 with timer("ppo"):
                     if batch_keys is None:
                         batch_keys = _loss_keys(loss_module, batch)
