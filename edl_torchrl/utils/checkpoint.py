@@ -13,11 +13,12 @@ hold state_dicts and counters: one file, no adapters, loadable with ``torch.load
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import torch
+
+from edl_torchrl.utils.run import replace_atomically
 
 __all__ = ["save_checkpoint", "load_checkpoint"]
 
@@ -53,18 +54,7 @@ def save_checkpoint(path: str | os.PathLike, *, global_rng: bool = True, **state
         if torch.cuda.is_available() and torch.cuda.is_initialized():
             rng["cuda"] = torch.cuda.get_rng_state_all()
         payload[_GLOBAL_RNG] = rng
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        torch.save(payload, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    return replace_atomically(path, lambda tmp: torch.save(payload, tmp))
 
 
 def load_checkpoint(

@@ -61,13 +61,23 @@ def to_jsonable(value: Any, strict: bool = True) -> Any:
 def write_json_atomic(path: str | os.PathLike, data: Any, strict: bool = True) -> Path:
     """Writes ``data`` as JSON to ``path`` through a temporary file in the same folder and ``os.replace``
     (``strict``: see :func:`to_jsonable`)."""
+    def write(tmp: str) -> None:
+        with open(tmp, "w") as f:
+            json.dump(to_jsonable(data, strict), f, indent=2)
+            f.write("\n")
+
+    return replace_atomically(path, write)
+
+
+def replace_atomically(path: str | os.PathLike, write) -> Path:
+    """Calls ``write(tmp_path)`` on a temporary file beside ``path``, then ``os.replace``s it onto ``path``:
+    readers see the old file or the new one, never a partial write (the temporary file is removed on error)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
     try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(to_jsonable(data, strict), f, indent=2)
-            f.write("\n")
+        write(tmp)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
