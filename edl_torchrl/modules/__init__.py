@@ -1,5 +1,12 @@
 """Networks: distributions, policy/critic builders, skill discriminators."""
-from edl_torchrl.modules.actors import ConcatMLP, RunningNormalizer, make_beta_actor, make_value_critic
+from edl_torchrl.modules.actors import (
+    ConcatMLP,
+    RunningNormalizer,
+    TensorModule,
+    TensorValueOperator,
+    make_beta_actor,
+    make_value_critic,
+)
 from edl_torchrl.modules.discriminators import GaussianSkillModel, SkillDiscriminator
 from edl_torchrl.modules.distributions import BetaConcentrations, ScaledBeta
 from edl_torchrl.modules.vqvae import VQVAE, DatasetNormalizer, VQVAEOutput
@@ -13,6 +20,8 @@ __all__ = [
     "RunningNormalizer",
     "ScaledBeta",
     "SkillDiscriminator",
+    "TensorModule",
+    "TensorValueOperator",
     "make_beta_actor",
     "make_value_critic",
     "VQVAE",

@@ -4,13 +4,16 @@
   ``("observation", "skill")`` (concentrations softplus + 1.05, §3.4);
 * :func:`make_value_critic`: a ``ValueOperator`` V(observation, skill[, antigoal]);
 * :class:`ConcatMLP`: concatenates its inputs, optionally normalises them (:class:`RunningNormalizer`, the
-  reference's running normaliser, §3.2), then applies a ``torchrl.modules.MLP``.
+  reference's running normaliser, §3.2), then applies a ``torchrl.modules.MLP``;
+* :class:`TensorModule` / :class:`TensorValueOperator`: ``TensorDictModule`` / ``ValueOperator`` that write
+  plain-tensor outputs directly (see :class:`DirectWriteMixin`); every builder here uses them.
 """
 from __future__ import annotations
 
 from typing import Sequence
 
 import torch
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.data import Bounded
@@ -18,7 +21,49 @@ from torchrl.modules import MLP, ProbabilisticActor, ValueOperator
 
 from edl_torchrl.modules.distributions import BetaConcentrations, ScaledBeta
 
-__all__ = ["RunningNormalizer", "ConcatMLP", "make_beta_actor", "make_value_critic"]
+__all__ = [
+    "RunningNormalizer",
+    "ConcatMLP",
+    "DirectWriteMixin",
+    "TensorModule",
+    "TensorValueOperator",
+    "make_beta_actor",
+    "make_value_critic",
+]
+
+
+class DirectWriteMixin:
+    """Write a ``TensorDictModule``'s plain-tensor outputs with ``set`` instead of ``set(TensorDict.from_any(.))``.
+
+    tensordict 0.14 passes every output through ``TensorDict.from_any``, which returns a plain tensor
+    unchanged but only after ``importlib.util.find_spec("pandas")`` (tens of µs per output on this CPU; the
+    actor runs once per env step and in every PPO minibatch, so this is ~10 % of a Sibling Rivalry
+    collection). Tensor outputs are written as they are (what ``from_any`` returns for them); anything else
+    takes the stock path.
+    """
+
+    def _write_to_tensordict(self, tensordict: TensorDictBase, tensors, tensordict_out=None, out_keys=None):
+        if not all(isinstance(t, torch.Tensor) for t in tensors):
+            return super()._write_to_tensordict(tensordict, tensors, tensordict_out, out_keys)
+        if out_keys is None:
+            out_keys = self.out_keys_source
+        if len(tensors) != len(out_keys):
+            raise RuntimeError(f"{type(self).__name__}: {len(tensors)} outputs for out_keys {list(out_keys)}")
+        if tensordict_out is None:
+            tensordict_out = tensordict if self.inplace is True else (
+                tensordict.empty() if self.inplace == "empty" else TensorDict())
+        for key, tensor in zip(out_keys, tensors):
+            if key != "_":
+                tensordict_out.set(key, tensor)
+        return tensordict_out
+
+
+class TensorModule(DirectWriteMixin, TensorDictModule):
+    """``TensorDictModule`` without the per-output ``from_any`` cost (:class:`DirectWriteMixin`)."""
+
+
+class TensorValueOperator(DirectWriteMixin, ValueOperator):
+    """TorchRL's ``ValueOperator`` without the per-output ``from_any`` cost (:class:`DirectWriteMixin`)."""
 
 
 class RunningNormalizer(nn.Module):
@@ -120,7 +165,7 @@ def make_beta_actor(
         ConcatMLP(in_dim, 2 * action_dim, hidden, normalize_inputs=normalize_inputs, device=device),
         BetaConcentrations(concentration_offset),
     )
-    module = TensorDictModule(net, in_keys=list(in_keys), out_keys=["concentration1", "concentration0"])
+    module = TensorModule(net, in_keys=list(in_keys), out_keys=["concentration1", "concentration0"])
     spec = Bounded(action_low, action_high, shape=(action_dim,), device=device)
     return ProbabilisticActor(
         module,
@@ -150,7 +195,7 @@ def make_value_critic(
     device: torch.device | str | None = None,
 ) -> ValueOperator:
     """State-value critic V(cat(in_keys)) -> ``"state_value"`` (§3.6); add ``"antigoal"`` for Sibling Rivalry."""
-    return ValueOperator(
+    return TensorValueOperator(
         ConcatMLP(in_dim, 1, hidden, normalize_inputs=normalize_inputs, device=device),
         in_keys=list(in_keys),
     )
