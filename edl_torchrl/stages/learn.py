@@ -152,6 +152,8 @@ class LearnConfig:
         minibatch_sampler: "index" (a permutation per pass over one contiguous batch TensorDict, fastest)
             or "replay_buffer" (TorchRL ``ReplayBuffer`` + ``SamplerWithoutReplacement(drop_last=True)``);
             both draw each transition once per pass and drop the remainder.
+        ppo_loss: the default loss's implementation: "fused" (:class:`~edl_torchrl.objectives.FusedClipPPOLoss`,
+            ``ClipPPOLoss``'s values and gradients in plain tensor ops, faster) or "torchrl" (``ClipPPOLoss``).
         eval_every: evaluate every this many epochs (and at the last one); 0 disables evaluation.
         eval_rollouts_per_skill: stochastic rollouts per skill (20, Appendix D).
         eval_start_state: None = the env's start rule (reference eval), "center", or a position [2].
@@ -187,6 +189,7 @@ class LearnConfig:
     model_minibatches: int = 10
     two_batch: bool = True
     minibatch_sampler: str = "index"
+    ppo_loss: str = "fused"
     eval_every: int = 1
     eval_rollouts_per_skill: int = 20
     eval_start_state: Any = None
@@ -211,6 +214,8 @@ class LearnConfig:
             raise ValueError(f"final_bootstrap must be one of {FINAL_BOOTSTRAP}, got {self.final_bootstrap!r}")
         if self.minibatch_sampler not in MINIBATCH_SAMPLERS:
             raise ValueError(f"minibatch_sampler must be one of {MINIBATCH_SAMPLERS}, got {self.minibatch_sampler!r}")
+        if self.ppo_loss not in ("fused", "torchrl"):
+            raise ValueError(f"ppo_loss must be one of ('fused', 'torchrl'), got {self.ppo_loss!r}")
         if not 0.0 <= self.gamma <= 1.0 or not 0.0 <= self.gae_lambda <= 1.0:
             raise ValueError(f"gamma and gae_lambda must lie in [0, 1], got {self.gamma}, {self.gae_lambda}")
         if self.lr <= 0 or self.model_lr <= 0 or self.adam_eps <= 0 or self.model_adam_eps <= 0:
@@ -279,9 +284,14 @@ def make_ppo_loss(actor: nn.Module, critic: nn.Module, config: LearnConfig, *, a
 
     ``normalize_advantage=False`` because the stage normalises once per batch, as the reference;
     ``functional=False`` and ``log_explained_variance=False`` cut per-minibatch overhead (the stage's PPO
-    minibatch step is its hot loop: 2000 per epoch).
+    minibatch step is its hot loop: 2000 per epoch). ``config.ppo_loss`` picks the implementation:
+    ``"fused"`` (:class:`~edl_torchrl.objectives.FusedClipPPOLoss`, same outputs and state_dict, needs a
+    ScaledBeta actor such as ``make_beta_actor``'s) or ``"torchrl"`` (``ClipPPOLoss`` itself).
     """
-    return ClipPPOLoss(
+    from edl_torchrl.objectives.ppo import FusedClipPPOLoss
+
+    loss_class = FusedClipPPOLoss if config.ppo_loss == "fused" else ClipPPOLoss
+    return loss_class(
         actor, critic,
         clip_epsilon=config.clip_epsilon,
         entropy_coeff=config.entropy_coeff / action_dim,
