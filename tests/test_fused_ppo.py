@@ -7,7 +7,7 @@ import torch.nn.functional as F
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.modules import MLP, NormalParamExtractor, ProbabilisticActor, TanhNormal
+from torchrl.modules import MLP, NormalParamExtractor, ProbabilisticActor, RunningValueNorm, TanhNormal
 from torchrl.objectives import ClipPPOLoss
 
 from edl_torchrl.modules import make_beta_actor, make_value_critic
@@ -121,10 +121,15 @@ def test_eval_mode_leaves_the_normalizer_frozen():
     dict(max_importance_ratio=1.5),
     dict(entropy_bonus=False, loss_critic_type="l1"),
     dict(separate_losses=True),
+    dict(advantage_norm="value_norm"),
 ], ids=["torchrl_defaults", "asymmetric_clip", "value_clip", "normalize_advantage", "max_ratio", "l1_no_entropy",
-        "separate_losses"])
+        "separate_losses", "advantage_norm"])
 def test_supported_options_match_clip_ppo_loss(options):
     actor, critic = _nets("2x128")
+    if options.get("advantage_norm") == "value_norm":  # return statistics already accumulated
+        norm = RunningValueNorm()
+        norm.update(3.0 * torch.randn(200, 1, generator=torch.Generator().manual_seed(0)))
+        options = dict(advantage_norm=norm)
     reference, fused = _pair(actor, critic, **options)
     out = _compare(reference, fused, _batch("2x128", actor, log_prob_noise=1.0))
     if "clip_value" in options:

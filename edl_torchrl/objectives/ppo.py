@@ -66,8 +66,9 @@ class FusedClipPPOLoss(ClipPPOLoss):
         if kwargs.get("critic") is not None:
             critic_network = kwargs.pop("critic")
         if kwargs.get("functional", True):
-            raise ValueError("FusedClipPPOLoss needs functional=False (ClipPPOLoss's default functional=True "
-                             "trains a functional copy of the parameters); use ClipPPOLoss for functional=True")
+            raise ValueError("FusedClipPPOLoss needs functional=False (ClipPPOLoss's default, functional=True, "
+                             "keeps the parameters in TensorDictParams outside the networks); use ClipPPOLoss "
+                             "for functional=True")
         if kwargs.get("reduction", None) not in (None, "mean"):
             raise ValueError(f"FusedClipPPOLoss supports reduction='mean' only, got {kwargs['reduction']!r}; "
                              "use ClipPPOLoss for other reductions")
