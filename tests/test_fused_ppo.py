@@ -226,3 +226,13 @@ def test_bad_inputs_raise():
         fused(td.clone().set("advantage", td["advantage"].squeeze(-1)))
     with pytest.raises(RuntimeError, match="requires grad"):
         fused(td.clone().set("action_log_prob", td["action_log_prob"].requires_grad_()))
+
+
+def test_make_ppo_loss_names_the_torchrl_switch_for_unsupported_actors():
+    net = TensorDictModule(lambda o, s: (torch.cat([o, s], -1)[..., :2], torch.ones(o.shape[:-1] + (2,))),
+                           in_keys=["observation", "skill"], out_keys=["loc", "scale"])
+    actor = ProbabilisticActor(net, in_keys=["loc", "scale"], distribution_class=TanhNormal, return_log_prob=True)
+    critic = make_value_critic(5, (8,))
+    with pytest.raises(TypeError, match='ppo_loss="torchrl"'):
+        make_ppo_loss(actor, critic, LearnConfig())
+    assert type(make_ppo_loss(actor, critic, LearnConfig(ppo_loss="torchrl"))).__name__ == "ClipPPOLoss"

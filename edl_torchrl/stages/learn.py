@@ -296,16 +296,21 @@ def make_ppo_loss(actor: nn.Module, critic: nn.Module, config: LearnConfig, *, a
     from edl_torchrl.objectives.ppo import FusedClipPPOLoss
 
     loss_class = FusedClipPPOLoss if config.ppo_loss == "fused" else ClipPPOLoss
-    return loss_class(
-        actor, critic,
-        clip_epsilon=config.clip_epsilon,
-        entropy_coeff=config.entropy_coeff / action_dim,
-        critic_coeff=config.critic_coeff,
-        loss_critic_type="l2",
-        normalize_advantage=False,
-        functional=False,
-        log_explained_variance=False,
-    )
+    try:
+        return loss_class(
+            actor, critic,
+            clip_epsilon=config.clip_epsilon,
+            entropy_coeff=config.entropy_coeff / action_dim,
+            critic_coeff=config.critic_coeff,
+            loss_critic_type="l2",
+            normalize_advantage=False,
+            functional=False,
+            log_explained_variance=False,
+        )
+    except TypeError as err:
+        if loss_class is ClipPPOLoss:
+            raise
+        raise TypeError(f"{err}. For this actor/critic pass LearnConfig(ppo_loss=\"torchrl\").") from err
 
 
 def sample_task_goals(maze, n: int, *, margin: float = 0.175, generator: torch.Generator | None = None) -> torch.Tensor:
