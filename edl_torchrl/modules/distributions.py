@@ -56,6 +56,10 @@ class ScaledBeta(D.Independent):
             self.low, self.high, self.scale = low_t, high_t, high_t - low_t
             log_scale = torch.log(self.scale)
         self.eps = eps
+        # the concentrations as given (D.Beta stacks them into a Dirichlet and indexes them back out on every
+        # read); log B(alpha, beta) computed once per distribution, shared by log_prob and entropy
+        self._alpha, self._beta = concentration1, concentration0
+        self._log_beta_cache: torch.Tensor | None = None
         super().__init__(D.Beta(concentration1, concentration0), 1, validate_args=False)
         if isinstance(log_scale, float):
             self._log_scale_sum = log_scale * self.event_shape[-1]
@@ -76,19 +80,21 @@ class ScaledBeta(D.Independent):
         return self._to_action(self.base_dist.rsample(sample_shape))
 
     def _log_beta_fn(self) -> torch.Tensor:
-        a, b = self.base_dist.concentration1, self.base_dist.concentration0
-        return torch.lgamma(a) + torch.lgamma(b) - torch.lgamma(a + b)
+        if self._log_beta_cache is None:
+            a, b = self._alpha, self._beta
+            self._log_beta_cache = torch.lgamma(a) + torch.lgamma(b) - torch.lgamma(a + b)
+        return self._log_beta_cache
 
     def log_prob(self, value: torch.Tensor) -> torch.Tensor:
         # The Beta density written out (same value as Independent(Beta).log_prob, about half the autograd
         # nodes of torch's Dirichlet-based path: this runs in every PPO minibatch).
         u = self._to_unit(value)
-        a, b = self.base_dist.concentration1, self.base_dist.concentration0
+        a, b = self._alpha, self._beta
         log_density = (a - 1) * torch.log(u) + (b - 1) * torch.log1p(-u) - self._log_beta_fn()
         return log_density.sum(-1) - self._log_scale_sum
 
     def entropy(self) -> torch.Tensor:
-        a, b = self.base_dist.concentration1, self.base_dist.concentration0
+        a, b = self._alpha, self._beta
         entropy = (self._log_beta_fn() - (a - 1) * torch.digamma(a) - (b - 1) * torch.digamma(b)
                    + (a + b - 2) * torch.digamma(a + b))
         return entropy.sum(-1) + self._log_scale_sum
@@ -100,7 +106,7 @@ class ScaledBeta(D.Independent):
     @property
     def mode(self) -> torch.Tensor:
         # (alpha - 1) / (alpha + beta - 2): defined because concentrations > 1 with the 1.05 offset.
-        a, b = self.base_dist.concentration1, self.base_dist.concentration0
+        a, b = self._alpha, self._beta
         return self._to_action((a - 1) / (a + b - 2))
 
     @property
