@@ -48,6 +48,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                          help="one policy net conditioned on the skill (reference code) instead of K stacked nets")
     options.add_argument("--paper-networks", action="store_true", help="2 hidden layers (Table 4) instead of 3")
     options.add_argument("--sac-loss", choices=["fused", "torchrl"], default=None)
+    options.add_argument("--actor-q", choices=["min", "first"], default=None,
+                         help="actor loss on min(Q1, Q2) (TorchRL's SAC v2, default) or Q1 only (the reference)")
     args = parser.parse_args(argv)
     if args.epochs < 1:
         parser.error("--epochs must be >= 1")
@@ -58,7 +60,8 @@ def make_config(args: argparse.Namespace) -> SMMConfig:
     overrides = {"epochs": args.epochs}
     for flag, field in (("num_envs", "num_envs"), ("steps_per_epoch", "steps_per_epoch"),
                         ("warmup_steps", "warmup_steps"),
-                        ("reward_mode", "reward_mode"), ("sac_loss", "sac_loss")):
+                        ("reward_mode", "reward_mode"), ("sac_loss", "sac_loss"),
+                        ("actor_q", "actor_q")):
         if getattr(args, flag) is not None:
             overrides[field] = getattr(args, flag)
     if args.shared_policy:

@@ -105,6 +105,37 @@ def test_fused_sac_loss_matches_torchrl_sac_loss(separate):
         torch.testing.assert_close(param.grad, ref_grads[name].grad, rtol=1e-4, atol=1e-6, msg=name)
 
 
+def test_fused_sac_loss_actor_q_first_uses_only_the_first_critic():
+    """``actor_q="first"`` (the reference): the actor loss is alpha log pi - Q1, whatever Q2 says."""
+    torch.manual_seed(0)
+    actor, qvalue = make_mixture_actor(K), make_q_critic(K)
+    losses = {name: FusedSACLoss(copy.deepcopy(actor), copy.deepcopy(qvalue), num_qvalue_nets=2, alpha_init=0.3,
+                                 fixed_alpha=True, loss_function="l2", actor_q=name) for name in ("min", "first")}
+    state = losses["min"].state_dict()
+    losses["first"].load_state_dict(state)
+    batch = _transitions(64)
+    out = {}
+    for name, loss in losses.items():
+        loss.make_value_estimator(gamma=0.99)
+        torch.manual_seed(1)
+        out[name] = loss(batch.clone())
+    torch.testing.assert_close(out["min"]["loss_qvalue"], out["first"]["loss_qvalue"])
+    assert out["first"]["loss_actor"] < out["min"]["loss_actor"] or torch.equal(
+        out["first"]["loss_actor"], out["min"]["loss_actor"])  # Q1 >= min(Q1, Q2)
+    with torch.no_grad():  # Q2 far below Q1: the min follows Q2, "first" does not move
+        for key, value in losses["first"].qvalue_network_params.items(True, True):
+            if key[-1] == "bias" and value.shape[-1] == 1:
+                value[1] -= 100.0
+                losses["min"].qvalue_network_params.get(key)[1] -= 100.0
+    for name, loss in losses.items():
+        torch.manual_seed(1)
+        out[name + "_shifted"] = loss(batch.clone())
+    torch.testing.assert_close(out["first_shifted"]["loss_actor"], out["first"]["loss_actor"])
+    assert out["min_shifted"]["loss_actor"] > out["min"]["loss_actor"] + 50
+    with pytest.raises(ValueError, match="actor_q"):
+        FusedSACLoss(actor, qvalue, actor_q="mean")
+
+
 def test_fused_sac_loss_follows_the_module_to_a_new_dtype():
     """``.to()`` replaces the parameter tensors; the fused actor path must use the moved ones."""
     loss = FusedSACLoss(make_mixture_actor(K), make_q_critic(K), num_qvalue_nets=2, fixed_alpha=True,

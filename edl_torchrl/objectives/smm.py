@@ -76,6 +76,10 @@ class VAELoss(LossModule):
         return TensorDict(loss_vae=loss, reconstruction=recon.detach(), kl=kl.detach())
 
 
+ACTOR_Q = ("min", "first")
+"""What the actor loss maximises: ``min_i Q_i`` (TorchRL's SAC v2) or ``Q_1`` alone (the reference, §6)."""
+
+
 class FusedSACLoss(SACLoss):
     """TorchRL's ``SACLoss`` (v2, fixed or learnt alpha) with its forward pass fused into plain tensor ops.
 
@@ -86,7 +90,8 @@ class FusedSACLoss(SACLoss):
     * ``loss_qvalue = mean_b sum_i (Q_i(s, a) - y)^2``, ``y = r + gamma (1 - terminated)
       (min_i Q_targ_i(s', a') - alpha log pi(a'|s'))``, ``a' ~ pi(.|s')`` without gradient;
     * ``loss_actor = mean_b [alpha log pi(a~|s) - min_i Q_i(s, a~)]`` through the reparameterised a~, with
-      the Q parameters detached.
+      the Q parameters detached; ``actor_q="first"`` uses ``Q_1(s, a~)`` instead, as the reference's SAC
+      (§6; not a ``SACLoss`` option).
 
     What is fused: SACLoss runs the twin critics through ``functorch.vmap`` over a TensorDict of stacked
     parameters and the actor through ``ProbabilisticActor.get_dist`` (a ``TanhNormal`` object per call),
@@ -101,7 +106,10 @@ class FusedSACLoss(SACLoss):
     "smooth_l1"; no prioritised weights, ``reduction="mean"``.
     """
 
-    def __init__(self, actor_network, qvalue_network, **kwargs) -> None:
+    def __init__(self, actor_network, qvalue_network, *, actor_q: str = "min", **kwargs) -> None:
+        if actor_q not in ACTOR_Q:
+            raise ValueError(f"actor_q must be one of {ACTOR_Q}, got {actor_q!r}")
+        self.actor_q = actor_q
         if kwargs.get("value_network") is not None:
             raise ValueError("FusedSACLoss implements SAC v2 (no value network)")
         if kwargs.get("reduction", "mean") != "mean":
@@ -143,9 +151,9 @@ class FusedSACLoss(SACLoss):
         return [(params.get(w), params.get(b)) for w, b in self._q_keys]
 
     def _twin_q(self, layers, inputs: list[torch.Tensor]) -> torch.Tensor:
-        """``[num_qvalue_nets, B]`` values of every critic on ``concat(inputs)`` ``[B, in]``."""
+        """``[n, B]`` values of the ``n`` critics stacked in ``layers`` on ``concat(inputs)`` ``[B, in]``."""
         x = torch.cat(inputs, -1)
-        x = x.unsqueeze(0).expand(self.num_qvalue_nets, *x.shape)
+        x = x.unsqueeze(0).expand(layers[0][0].shape[0], *x.shape)
         last = len(layers) - 1
         for i, (weight, bias) in enumerate(layers):
             x = torch.baddbmm(bias.unsqueeze(1), x, weight.transpose(1, 2))
@@ -190,9 +198,11 @@ class FusedSACLoss(SACLoss):
         inputs = [tensordict.get(k) for k in self._actor_in_keys]
         new_action, log_prob = self._sample(inputs)
         detached = [(w.detach(), b.detach()) for w, b in self._q_layers(self.qvalue_network_params)]
+        if self.actor_q == "first":  # the reference: Q1 only (more optimistic than the min of the twins)
+            detached = [(w[:1], b[:1]) for w, b in detached]
         new_q_inputs = [new_action if k == action_key else tensordict.get(k) for k in self._q_in_keys]
-        min_q = self._twin_q(detached, new_q_inputs).min(0)[0]
-        loss_actor = (alpha * log_prob - min_q).mean()
+        actor_value = self._twin_q(detached, new_q_inputs).min(0)[0]
+        loss_actor = (alpha * log_prob - actor_value).mean()
         loss_alpha = self._alpha_loss(log_prob.detach()).mean()
         tensordict.set(keys.priority, (prediction.detach() - target).abs().max(0)[0])
         return TensorDict(loss_actor=loss_actor, loss_qvalue=loss_qvalue, loss_alpha=loss_alpha,

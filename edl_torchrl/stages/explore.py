@@ -139,6 +139,8 @@ class SMMConfig:
     qvalue_loss: str = "l2"                  # the reference's squared error
     sac_loss: str = "fused"                  # "fused": FusedSACLoss (SACLoss's maths in fused tensor ops,
     #                                          ~3x faster on CPU); "torchrl": torchrl.objectives.SACLoss
+    actor_q: str = "min"                     # actor loss on min(Q1, Q2) (SAC v2) or "first": Q1 only (the
+    #                                          reference, §6; needs sac_loss="fused")
     save_states_every: int = 5               # save_buffer_freq
     states_epoch: int | None = None          # which saved buffer the Discover stage reads (None: last)
 
@@ -147,6 +149,10 @@ class SMMConfig:
             raise ValueError(f"reward_mode must be one of {_REWARD_MODES}, got {self.reward_mode!r}")
         if self.sac_loss not in _SAC_LOSSES:
             raise ValueError(f"sac_loss must be one of {_SAC_LOSSES}, got {self.sac_loss!r}")
+        if self.actor_q not in ("min", "first"):
+            raise ValueError(f"actor_q must be 'min' or 'first', got {self.actor_q!r}")
+        if self.actor_q == "first" and self.sac_loss != "fused":
+            raise ValueError("actor_q='first' (the reference's Q1-only actor loss) needs sac_loss='fused'")
         for name in ("num_skills", "epochs", "steps_per_epoch", "batch_size", "num_envs", "max_episode_steps"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -293,9 +299,9 @@ class _SMMLearner(torch.nn.Module):
                                 nu_discriminator=config.nu_discriminator, nu_density=config.nu_density)
         # TorchRL's SAC v2 (twin Q, no V network), fixed temperature. See explore_smm's docstring for how it
         # differs from the reference's V-network SAC.
-        loss_class = FusedSACLoss if config.sac_loss == "fused" else SACLoss
+        loss_class, extra = (FusedSACLoss, {"actor_q": config.actor_q}) if config.sac_loss == "fused" else (SACLoss, {})
         self.sac_loss = loss_class(self.actor, qvalue_template, num_qvalue_nets=2, alpha_init=config.alpha,
-                                fixed_alpha=True, loss_function=config.qvalue_loss, delay_qvalue=True)
+                                fixed_alpha=True, loss_function=config.qvalue_loss, delay_qvalue=True, **extra)
         self.sac_loss.make_value_estimator(gamma=config.gamma)
         _ = self.sac_loss.target_entropy  # registers its lazily created buffer, so state_dicts always match
         self.target_updater = SoftUpdate(self.sac_loss, tau=config.tau)
