@@ -10,6 +10,7 @@ RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 sys.path.insert(0, str(RECIPES))
 import edl as edl_recipe  # noqa: E402
 import edl_bottleneck  # noqa: E402
+import sr_skill_stats  # noqa: E402
 
 TINY = ["--epochs", "2", "--updates-per-epoch", "2", "--num-pairs", "4", "--vqvae-iterations", "300",
         "--num-samples", "512", "--eval-rollouts", "2", "--no-progress"]
@@ -38,6 +39,14 @@ def test_edl_bottleneck_end_to_end(tmp_path):
     assert all(torch.isfinite(torch.tensor(per_epoch["loss_critic"])))
     config = json.loads((out / "config.json").read_text())
     assert config["recipe"]["maze"] == "bottleneck" and config["learn"]["gamma"] == 1.0
+    # per-skill SR diagnostics of the finished run
+    rows = sr_skill_stats.main([str(out), "--pairs", "3", "--json", str(tmp_path / "stats.json")])
+    dead = metrics["discover"]["dead_codes"]
+    assert [r["skill"] for r in rows] == [k for k in range(10) if k not in dead]
+    for r in rows:
+        assert 0 <= r["success"] <= 1 and 0 <= r["included"] <= 1 and 0 <= r["outside"] <= 1
+        assert r["return"] <= 50 and (r["return_inside"] is None) == (r["outside"] == 1.0)
+    assert json.loads((tmp_path / "stats.json").read_text()) == rows
 
 
 def test_edl_dense_recipe_other_maze(tmp_path):
@@ -48,6 +57,8 @@ def test_edl_dense_recipe_other_maze(tmp_path):
     assert 0 < final["cell_coverage"] <= 1
     with pytest.raises(SystemExit):
         edl_recipe.main(["--reward", "nope"])
+    with pytest.raises(ValueError, match="not an EDL\\+SR run"):
+        sr_skill_stats.skill_stats(out)
 
 
 def test_resume_after_interruption_loses_nothing(tmp_path, monkeypatch):

@@ -92,6 +92,14 @@ def test_collect_pairs_share_start_and_skill_and_get_sibling_antigoals():
     assert sr.learn_overrides == {"gamma": 1.0, "final_bootstrap": "never"}
 
 
+def test_rollout_pairs_with_given_skills():
+    sr, policy, _ = _sr(num_pairs=4)
+    batch, _ = sr.rollout_pairs(policy, skill_ids=torch.tensor([2, 0, 2, 1]))
+    assert batch.get("skill_id")[:, 0].tolist() == [2, 2, 0, 0, 2, 2, 1, 1]
+    with pytest.raises(ValueError, match="one per pair"):
+        sr.rollout_pairs(policy, skill_ids=torch.tensor([0, 1]))
+
+
 def test_collect_drops_excluded_siblings_and_reports_stats():
     sr, policy, _ = _sr(num_pairs=4, epsilon=1e-6)  # nothing is "within epsilon"
     batch, outcome = sr.rollout_pairs(policy)

@@ -168,11 +168,20 @@ class SiblingRivalry:
         return dict(gamma=1.0, final_bootstrap="never") if self.terminal_gamma else {}
 
     # ------------------------------------------------------------------ rollouts
-    def rollout_pairs(self, policy: nn.Module, exploration: ExplorationType = ExplorationType.RANDOM):
-        """Play ``num_pairs`` sibling pairs; returns ``(batch [2P, T] with antigoals and rewards, outcome)``."""
+    def rollout_pairs(self, policy: nn.Module, exploration: ExplorationType = ExplorationType.RANDOM,
+                      skill_ids: Tensor | None = None):
+        """Play ``num_pairs`` sibling pairs; returns ``(batch [2P, T] with antigoals and rewards, outcome)``.
+
+        ``skill_ids`` (``[P]`` long, optional) fixes each pair's skill instead of drawing it from the prior
+        (diagnostics: e.g. all pairs on one skill).
+        """
         pairs, device = self.num_pairs, self.env.device
         starts = self.start_sampler(pairs, self.generator).to(device).repeat_interleave(2, dim=0)
-        skills = self.prior.sample(pairs).to(device).repeat_interleave(2)
+        if skill_ids is None:
+            skill_ids = self.prior.sample(pairs)
+        elif skill_ids.shape != (pairs,):
+            raise ValueError(f"skill_ids must have shape [{pairs}] (one per pair), got {tuple(skill_ids.shape)}")
+        skills = skill_ids.to(device=device, dtype=torch.long).repeat_interleave(2)
         reset_input = TensorDict(
             {"start_state": starts, self.prior.start_skill_id_key: skills}, batch_size=[2 * pairs], device=device
         )
