@@ -77,18 +77,15 @@ model loss's scalars (last minibatch of each update, averaged over the epoch; th
 Performance (one thread; ``python benchmarks/ppo_epoch.py`` prints the breakdown)
 --------------------------------------------------------------------------------
 A reference epoch is 50 collections of 2 x 50 episodes (5000 batched env steps), 2000 reward-model and
-2000 PPO minibatch steps. Measured 13.9 s per epoch on the shared 2-core dev box (the original: 285-309 s):
-PPO 7.0 s (3.5 ms per ClipPPOLoss step: about half is the two MLPs' forward/backward and the Beta math, half
-TorchRL/TensorDict dispatch), collection 4.0 s (the Collector with the Beta actor, 80 ms per 100 x 50
-batch), reward model 2.4 s, GAE + relabelling 0.5 s, evaluation 0.1 s. The default loss is now
-``FusedClipPPOLoss`` (``ppo_loss="fused"``: ClipPPOLoss's values and gradients without the TensorDict
-plumbing): per step (loss + backward + Adam, ``python benchmarks/ppo_step.py``, interleaved on the shared
-box) 2.7 vs 3.1 ms for the MI setting (minibatch 250, 2x128) and 4.7 vs 5.1 ms for EDL+SR (470, 3x128),
-1.2x and 1.13x the same computation on plain ``nn.Sequential`` MLPs. What the stage does to get there:
-batches A and B from one 2N-env collection; minibatches indexed from one permutation of a contiguous batch
-holding only the keys the loss reads; ``functional=False`` losses without the explained-variance pass; fused
-Adam; ``zero_grad(set_to_none=True)``; a written-out Beta log-density and entropy in ``ScaledBeta``;
-``FusedClipPPOLoss``.
+2000 PPO minibatch steps. Measured 13.2 s per epoch on the idle 2-core dev box (the original: 285-309 s):
+PPO 5.9 s, collection 4.0 s (the Collector with the Beta actor), reward model 2.6 s, GAE + relabelling
+0.5 s, evaluation 0.1 s. Per PPO step (loss + backward + Adam, ``python benchmarks/ppo_step.py``) the
+default ``FusedClipPPOLoss`` takes 2.8 ms vs ``ClipPPOLoss``'s 3.2 ms for the MI setting (minibatch 250,
+2x128) and 4.3 vs 4.8 ms for EDL+SR (~470, 3x128), 1.16x and 1.03x the same computation on plain
+``nn.Sequential`` MLPs. What the stage does to get there: batches A and B from one 2N-env collection;
+minibatches indexed from one permutation of a contiguous batch holding only the keys the loss reads;
+``FusedClipPPOLoss``; fused Adam; ``zero_grad(set_to_none=True)``; a written-out Beta log-density and
+entropy in ``ScaledBeta``; actor/critic modules that skip ``TensorDict.from_any`` on their outputs.
 """
 from __future__ import annotations
 
