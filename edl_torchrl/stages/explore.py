@@ -25,6 +25,8 @@ from typing import Any, Callable
 import torch
 from tensordict import TensorDict
 
+from edl_torchrl.objectives.smm import ACTOR_Q
+
 __all__ = ["explore_oracle", "explore_random", "save_states", "load_states", "SMMConfig", "SMMArtifact",
            "explore_smm", "make_smm_replay_buffers"]
 
@@ -149,8 +151,8 @@ class SMMConfig:
             raise ValueError(f"reward_mode must be one of {_REWARD_MODES}, got {self.reward_mode!r}")
         if self.sac_loss not in _SAC_LOSSES:
             raise ValueError(f"sac_loss must be one of {_SAC_LOSSES}, got {self.sac_loss!r}")
-        if self.actor_q not in ("min", "first"):
-            raise ValueError(f"actor_q must be 'min' or 'first', got {self.actor_q!r}")
+        if self.actor_q not in ACTOR_Q:
+            raise ValueError(f"actor_q must be one of {ACTOR_Q}, got {self.actor_q!r}")
         if self.actor_q == "first" and self.sac_loss != "fused":
             raise ValueError("actor_q='first' (the reference's Q1-only actor loss) needs sac_loss='fused'")
         for name in ("num_skills", "epochs", "steps_per_epoch", "batch_size", "num_envs", "max_episode_steps"):

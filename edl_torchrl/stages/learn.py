@@ -121,6 +121,7 @@ __all__ = [
 
 FINAL_BOOTSTRAP = ("task_goal", "always", "never")
 MINIBATCH_SAMPLERS = ("index", "replay_buffer")
+PPO_LOSSES = ("fused", "torchrl")
 
 
 @dataclasses.dataclass
@@ -216,8 +217,8 @@ class LearnConfig:
             raise ValueError(f"final_bootstrap must be one of {FINAL_BOOTSTRAP}, got {self.final_bootstrap!r}")
         if self.minibatch_sampler not in MINIBATCH_SAMPLERS:
             raise ValueError(f"minibatch_sampler must be one of {MINIBATCH_SAMPLERS}, got {self.minibatch_sampler!r}")
-        if self.ppo_loss not in ("fused", "torchrl"):
-            raise ValueError(f"ppo_loss must be one of ('fused', 'torchrl'), got {self.ppo_loss!r}")
+        if self.ppo_loss not in PPO_LOSSES:
+            raise ValueError(f"ppo_loss must be one of {PPO_LOSSES}, got {self.ppo_loss!r}")
         if not 0.0 <= self.gamma <= 1.0 or not 0.0 <= self.gae_lambda <= 1.0:
             raise ValueError(f"gamma and gae_lambda must lie in [0, 1], got {self.gamma}, {self.gae_lambda}")
         if self.lr <= 0 or self.model_lr <= 0 or self.adam_eps <= 0 or self.model_adam_eps <= 0:
