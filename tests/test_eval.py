@@ -8,6 +8,7 @@ from edl_torchrl.envs.maze import get_maze
 from edl_torchrl.eval.metrics import (
     cell_coverage,
     final_state_spread,
+    goal_success,
     max_state_entropy,
     mutual_information_estimate,
     skills_outside,
@@ -235,3 +236,15 @@ def test_rollouts_with_codebook_embedding_and_deterministic_actions():
     assert (result.final_states[:, 0] - result.final_states[0, 0]).abs().sum() > 0  # skills differ
     with pytest.raises(ValueError, match="D=3"):
         rollout_skills(actor, template, skill_vectors=torch.zeros(2, 4))
+
+
+def test_goal_success_counts_final_states_within_the_radius():
+    positions = torch.zeros(2, 4, 3, 2)
+    goals = torch.tensor([[1.0, 1.0], [-2.0, 0.0]])
+    positions[0, :, -1] = torch.tensor([[1.0, 1.1], [1.1, 1.0], [1.2, 1.0], [0.0, 0.0]])  # 0.1, 0.1, 0.2, far
+    positions[1, :, -1] = goals[1]
+    positions[1, 0, -2] = 5.0  # only the final state counts
+    assert goal_success(positions, goals, 0.15).tolist() == [0.5, 1.0]
+    assert goal_success(positions, goals, 0.25).tolist() == [0.75, 1.0]
+    with pytest.raises(ValueError, match="goals must have shape"):
+        goal_success(positions, goals[:1], 0.15)

@@ -2,6 +2,7 @@
 from .metrics import (
     cell_coverage,
     final_state_spread,
+    goal_success,
     max_state_entropy,
     mutual_information_estimate,
     skills_outside,
@@ -30,6 +31,7 @@ __all__ = [
     "visited_cells",
     "final_state_spread",
     "skills_outside",
+    "goal_success",
     "mutual_information_estimate",
     "state_entropy",
     "max_state_entropy",

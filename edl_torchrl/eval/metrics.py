@@ -23,6 +23,7 @@ __all__ = [
     "cell_coverage",
     "final_state_spread",
     "skills_outside",
+    "goal_success",
     "mutual_information_estimate",
     "state_entropy",
     "max_state_entropy",
@@ -89,6 +90,25 @@ def skills_outside(positions: Tensor, inside: Callable[[Tensor], Tensor], majori
     final = positions[:, :, -1, :].reshape(-1, 2)
     outside = ~inside(final).reshape(num_skills, num_rollouts).bool()
     return outside.float().mean(dim=1) > majority
+
+
+def goal_success(positions: Tensor, goals: Tensor, radius: float) -> Tensor:
+    """Per skill, the fraction of rollouts whose final state lies within ``radius`` of the skill's goal.
+
+    Args:
+        positions: ``[K, R, T+1, 2]`` trajectories.
+        goals: ``[K, 2]`` one goal per skill (EDL: the centroids ``c_z`` of the skills rolled out).
+        radius: success radius (EDL: 0.15, the reference's ``1[d <= 0.15]``).
+
+    Returns:
+        ``[K]`` in [0, 1]. Unlike cell coverage, it rises when a skill converges on its goal.
+    """
+    if positions.ndim != 4 or positions.shape[-1] != 2:
+        raise ValueError(f"positions must have shape [K, R, T+1, 2], got {tuple(positions.shape)}")
+    if goals.shape != (positions.shape[0], 2):
+        raise ValueError(f"goals must have shape [K={positions.shape[0]}, 2], got {tuple(goals.shape)}")
+    distance = (positions[:, :, -1, :] - goals.to(positions).unsqueeze(1)).norm(dim=-1)
+    return (distance <= radius).float().mean(dim=1)
 
 
 def _init_mlp(layers: nn.Sequential, generator: torch.Generator) -> None:

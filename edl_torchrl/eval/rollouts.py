@@ -32,7 +32,7 @@ from torch import Tensor
 from torchrl.envs import Compose, EnvBase, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from .metrics import cell_coverage, final_state_spread, mutual_information_estimate, skills_outside
+from .metrics import cell_coverage, final_state_spread, goal_success, mutual_information_estimate, skills_outside
 
 __all__ = ["SkillRollouts", "rollout_skills", "EXPLORATION_TYPES"]
 
@@ -109,6 +109,8 @@ class SkillRollouts:
         maze=None,
         *,
         inside: Callable[[Tensor], Tensor] | None = None,
+        goals: Tensor | None = None,
+        success_radius: float = 0.15,
         mutual_information: bool = False,
         **mi_kwargs: Any,
     ) -> dict[str, Any]:
@@ -119,6 +121,10 @@ class SkillRollouts:
             inside: ``states [N, 2] -> [N] bool`` of a region (e.g. the start room); adds
                 ``skills_outside`` (the number of skills with more than half of their final states outside,
                 see :func:`~edl_torchrl.eval.metrics.skills_outside`) and ``skills_outside_mask``.
+            goals: ``[K, 2]`` each skill's goal (EDL: its centroid); adds ``goal_success`` (per skill, the
+                fraction of rollouts ending within ``success_radius`` of it, see
+                :func:`~edl_torchrl.eval.metrics.goal_success`) and ``skills_reaching_goal`` (how many
+                skills succeed on more than half of their rollouts).
             mutual_information: adds ``mi``, ``mi_log_k``, ``mi_accuracy`` (costs a classifier fit, ~0.5 s).
             **mi_kwargs: passed to :meth:`mutual_information`.
         """
@@ -139,6 +145,10 @@ class SkillRollouts:
             outside = skills_outside(self.positions, inside)
             summary["skills_outside"] = int(outside.sum())
             summary["skills_outside_mask"] = outside.tolist()
+        if goals is not None:
+            success = goal_success(self.positions, goals, success_radius)
+            summary["goal_success"] = success.tolist()
+            summary["skills_reaching_goal"] = int((success > 0.5).sum())
         if mutual_information:
             mi = self.mutual_information(**mi_kwargs)
             summary.update(mi=mi["mi"], mi_log_k=mi["log_k"], mi_accuracy=mi["accuracy"])
