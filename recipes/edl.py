@@ -29,6 +29,7 @@ from torchrl.envs import TransformedEnv
 
 from edl_torchrl.envs import PointMazeEnv, get_maze
 from edl_torchrl.eval import (
+    goal_success,
     plot_curves,
     plot_reward_landscapes,
     plot_skills,
@@ -76,6 +77,8 @@ def build_parser(description: str = __doc__, **defaults) -> argparse.ArgumentPar
     budget.add_argument("--sr-epsilon", type=float, default=SR_EPSILON)
     budget.add_argument("--skill-prior", default="used", choices=("used", "all"),
                         help="sample the codes in use (default; dead codes never train) or all K (the reference)")
+    budget.add_argument("--anti-goal", default="rectified", choices=("rectified", "signed"),
+                        help="sr's terminal term min(0, d(s,ag) - d(s,g)) (the reference) or unclipped (ablation)")
     budget.add_argument("--advantage-norm", default="batch", choices=("batch", "skill"),
                         help="normalise advantages over the batch (the reference) or per skill (ablation)")
     budget.add_argument("--no-progress", action="store_true")
@@ -106,7 +109,8 @@ def build_learner(args, maze, artifact):
     num_envs = 2 * args.num_pairs if sr else args.num_pairs
     env = TransformedEnv(PointMazeEnv(maze, num_envs=num_envs, max_steps=50, device=args.device, seed=args.seed),
                          make_skill_prior(args, artifact, args.seed))
-    reward = make_edl_reward(args.reward, artifact.vqvae).to(args.device)
+    reward_kwargs = {"rectify": args.anti_goal == "rectified"} if sr else {}
+    reward = make_edl_reward(args.reward, artifact.vqvae, **reward_kwargs).to(args.device)
     layers = args.hidden_layers or (len(SR_HIDDEN_SIZES) if sr else 2)
     hidden = (128,) * layers
     code_size = artifact.vqvae.code_size
@@ -118,7 +122,8 @@ def build_learner(args, maze, artifact):
 
 
 class EDLEvaluator:
-    """Per-epoch evaluation: coverage of R rollouts per skill from the start cell's centre, and the return.
+    """Per-epoch evaluation: coverage of R rollouts per skill from the start cell's centre, how many skills
+    reach their centroid on most rollouts, and the return.
 
     The skills are the ones the prior samples (``--skill-prior``). The return is the reference's
     ``cumulative_rew``: for sr, a0's return over ``R`` fresh sibling pairs; else the mean intrinsic return
@@ -129,6 +134,7 @@ class EDLEvaluator:
         self.env, self.maze, self.seed, self.rollouts = env, maze, args.seed, args.eval_rollouts
         self.reward = None if args.reward == "sr" else reward
         self.skill_ids = eval_skills(args, artifact)
+        self.goals = artifact.centroids().to(args.device)[torch.as_tensor(self.skill_ids, device=args.device)]
         self.pairs = None
         if args.reward == "sr":
             eval_env = TransformedEnv(PointMazeEnv(maze, num_envs=2 * args.eval_rollouts, device=args.device,
@@ -139,7 +145,9 @@ class EDLEvaluator:
         seed = self.seed + 1 + 1000 * epoch  # per-epoch seeds: identical numbers after a resume
         rollouts = rollout_skills(actor, self.env, rollouts_per_skill=self.rollouts, skill_ids=self.skill_ids,
                                   start_state="center", reward=self.reward, seed=seed, keep_data=False)
-        metrics = {"cell_coverage": rollouts.coverage(self.maze), "final_spread": float(rollouts.final_spread().mean())}
+        success = goal_success(rollouts.positions, self.goals, SUCCESS_RADIUS)
+        metrics = {"cell_coverage": rollouts.coverage(self.maze), "final_spread": float(rollouts.final_spread().mean()),
+                   "skills_reaching_goal": int((success > 0.5).sum())}
         if rollouts.returns is not None:
             metrics["eval_return"] = float(rollouts.returns.mean())
         if self.pairs is not None:
@@ -175,16 +183,17 @@ def evaluate(args, maze, artifact, env, reward, actor, run: RunDir) -> dict:
     rollouts = rollout_skills(actor, env, rollouts_per_skill=args.eval_rollouts, skill_ids=eval_skills(args, artifact),
                               start_state="center", seed=args.seed, keep_data=False)
     inside = START_ROOMS.get(maze.name)
-    metrics = rollouts.to_dict(maze, inside=inside, mutual_information=True)
+    centroids = artifact.centroids().to(args.device)
+    metrics = rollouts.to_dict(maze, inside=inside, goals=centroids[rollouts.skill_ids.to(args.device)],
+                               success_radius=SUCCESS_RADIUS, mutual_information=True)
     metrics.pop("skills_outside_mask", None)
     metrics["dead_codes"] = artifact.dead_codes
     save_figure(plot_skills(maze, rollouts.positions), run / "skills.png")
-    centroids = artifact.centroids().to(args.device)
     landscape = plot_reward_landscapes(maze, lambda s, k: -(s.to(centroids) - centroids[k]).pow(2).sum(-1),
                                        artifact.num_codes)
     save_figure(landscape, run / "reward_landscapes.png")
     per_epoch = run.read_metrics().get("per_epoch", {})
-    keys = [k for k in ("eval_return", "cell_coverage", "train_return", "sr_success", "sr_dist_to_goal",
+    keys = [k for k in ("eval_return", "cell_coverage", "skills_reaching_goal", "train_return", "sr_success", "sr_dist_to_goal",
                         "loss_critic") if per_epoch.get(k)]
     if keys:
         save_figure(plot_curves(per_epoch, keys, x_key="epoch" if "epoch" in per_epoch else None), run / "curves.png")
@@ -243,6 +252,7 @@ def run(args) -> dict:
     run_dir.mark_stage_done("evaluate", cell_coverage=final["cell_coverage"])
     print(f"{out}: cell_coverage={final['cell_coverage']:.2f} "
           + (f"skills_outside_start_room={final['skills_outside']} " if "skills_outside" in final else "")
+          + f"skills_reaching_goal={final['skills_reaching_goal']}/{final['num_skills']} "
           + f"eval_return={result.final.get('eval_return', float('nan')):.1f}  "
           + " ".join(f"{k}={v:.0f}s" for k, v in times.items()), file=sys.stderr)
     return final

@@ -31,8 +31,11 @@ def test_edl_bottleneck_end_to_end(tmp_path):
     per_epoch = metrics["per_epoch"]
     assert per_epoch["epoch"] == [1, 2] and len(per_epoch["cell_coverage"]) == 2
     assert len(per_epoch["eval_return"]) == 2 and len(per_epoch["sr_success"]) == 2
+    assert all(0 <= n <= 10 for n in per_epoch["skills_reaching_goal"])
     assert 0 < final["cell_coverage"] <= 1 and metrics["evaluation"]["cell_coverage"] == final["cell_coverage"]
     assert 0 <= final["skills_outside"] <= 10 and 0 <= final["mi"] <= final["mi_log_k"]
+    assert len(final["goal_success"]) == final["num_skills"] and all(0 <= x <= 1 for x in final["goal_success"])
+    assert final["skills_reaching_goal"] == sum(x > 0.5 for x in final["goal_success"])
     # the VQ-VAE learned: past the early spike (as the reference's curve) its loss falls below the start
     loss = json.loads((out / "discover" / "loss.json").read_text())["loss"]
     assert len(loss) == 1500 and sum(loss[-30:]) / 30 < 0.75 * sum(loss[:30]) / 30
@@ -118,3 +121,19 @@ def test_edl_recipe_reads_smm_states(tmp_path):
                      "--out", str(out)])
     stages = json.loads((out / "stages.json").read_text())
     assert stages["explore"]["source"] == "smm" and stages["explore"]["num_states"] == 300
+
+
+def test_anti_goal_flag_selects_the_rectified_or_signed_sr_reward():
+    from edl_torchrl.envs import get_maze
+    from edl_torchrl.stages.discover import DiscoverConfig, discover
+    from edl_torchrl.stages.explore import explore_oracle
+
+    maze = get_maze("square")
+    artifact = discover(explore_oracle(maze, 256, generator=torch.Generator().manual_seed(0)),
+                        DiscoverConfig(num_iterations=20), seed=0, progress=False)
+    for flag, rectify in (([], True), (["--anti-goal", "signed"], False)):
+        args = edl_recipe.build_parser().parse_args(["--num-pairs", "2", *flag])
+        reward = edl_recipe.build_learner(args, maze, artifact)[1]
+        assert reward.rectify is rectify
+    with pytest.raises(SystemExit):
+        edl_recipe.build_parser().parse_args(["--anti-goal", "clipped"])
