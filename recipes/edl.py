@@ -79,6 +79,9 @@ def build_parser(description: str = __doc__, **defaults) -> argparse.ArgumentPar
                         help="sample the codes in use (default; dead codes never train) or all K (the reference)")
     budget.add_argument("--anti-goal", default="rectified", choices=("rectified", "signed"),
                         help="sr's terminal term min(0, d(s,ag) - d(s,g)) (the reference) or unclipped (ablation)")
+    budget.add_argument("--oracle-starts", type=float, default=0.0,
+                        help="sr: share of training sibling pairs starting at an oracle state instead of the start "
+                             "cell (0 = the reference; evaluation always starts in the start cell)")
     budget.add_argument("--advantage-norm", default="batch", choices=("batch", "skill"),
                         help="normalise advantages over the batch (the reference) or per skill (ablation)")
     budget.add_argument("--no-progress", action="store_true")
@@ -117,8 +120,24 @@ def build_learner(args, maze, artifact):
     actor = make_beta_actor(2, code_size, hidden, device=args.device)
     critic_keys = ("observation", "skill", "antigoal") if sr else ("observation", "skill")
     critic = make_value_critic(2 + code_size + (2 if sr else 0), hidden, in_keys=critic_keys, device=args.device)
-    source = SiblingRivalry(env, reward, epsilon=args.sr_epsilon, seed=args.seed) if sr else None
+    if args.oracle_starts and not sr:
+        raise ValueError("--oracle-starts applies to sibling pairs: use it with --reward sr")
+    starts = mixed_start_sampler(maze, args.oracle_starts) if args.oracle_starts else None
+    source = SiblingRivalry(env, reward, epsilon=args.sr_epsilon, start_sampler=starts, seed=args.seed) if sr else None
     return env, reward, actor, critic, source
+
+
+def mixed_start_sampler(maze, oracle_fraction: float):
+    """Start states drawn from the oracle p(s) with probability ``oracle_fraction``, else from the start cell."""
+    if not 0.0 <= oracle_fraction <= 1.0:
+        raise ValueError(f"oracle_fraction must be in [0, 1], got {oracle_fraction}")
+
+    def sample(n: int, generator: torch.Generator) -> torch.Tensor:
+        start_cell = maze.sample_start(n, generator=generator)
+        oracle = maze.sample_uniform(n, generator=generator)
+        use_oracle = torch.rand(n, 1, generator=generator, device=start_cell.device) < oracle_fraction
+        return torch.where(use_oracle, oracle, start_cell)
+    return sample
 
 
 class EDLEvaluator:

@@ -123,7 +123,7 @@ def test_edl_recipe_reads_smm_states(tmp_path):
     assert stages["explore"]["source"] == "smm" and stages["explore"]["num_states"] == 300
 
 
-def test_anti_goal_flag_selects_the_rectified_or_signed_sr_reward():
+def test_sr_flags_select_the_anti_goal_form_and_the_training_starts():
     from edl_torchrl.envs import get_maze
     from edl_torchrl.stages.discover import DiscoverConfig, discover
     from edl_torchrl.stages.explore import explore_oracle
@@ -137,3 +137,13 @@ def test_anti_goal_flag_selects_the_rectified_or_signed_sr_reward():
         assert reward.rectify is rectify
     with pytest.raises(SystemExit):
         edl_recipe.build_parser().parse_args(["--anti-goal", "clipped"])
+    # --oracle-starts: that share of sibling pairs starts at oracle states, the rest in the start cell
+    args = edl_recipe.build_parser().parse_args(["--num-pairs", "2", "--oracle-starts", "0.5"])
+    starts = edl_recipe.build_learner(args, maze, artifact)[4].start_sampler(4000, torch.Generator().manual_seed(0))
+    in_start_cell = (starts.abs() <= 0.5).all(dim=-1).float().mean().item()
+    assert 0.5 < in_start_cell < 0.6  # 50 % by choice + the oracle's 1/17 chance of the start cell
+    with pytest.raises(ValueError, match="use it with --reward sr"):
+        edl_recipe.build_learner(edl_recipe.build_parser().parse_args(["--reward", "dense", "--oracle-starts", "0.5"]),
+                                 maze, artifact)
+    with pytest.raises(ValueError, match=r"in \[0, 1\]"):
+        edl_recipe.mixed_start_sampler(maze, 1.5)
