@@ -50,6 +50,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     options.add_argument("--sac-loss", choices=["fused", "torchrl"], default=None)
     options.add_argument("--actor-q", choices=["min", "first"], default=None,
                          help="actor loss on min(Q1, Q2) (TorchRL's SAC v2, default) or Q1 only (the reference)")
+    options.add_argument("--value-network", action="store_true",
+                         help="SAC v1 with a V(s, z) network and its target, as the reference (needs --sac-loss torchrl)")
     args = parser.parse_args(argv)
     if args.epochs < 1:
         parser.error("--epochs must be >= 1")
@@ -68,6 +70,8 @@ def make_config(args: argparse.Namespace) -> SMMConfig:
         overrides["separate_policies"] = False
     if args.paper_networks:
         overrides["hidden"] = (128, 128)
+    if args.value_network:
+        overrides["value_network"] = True
     return SMMConfig.for_maze(args.maze, **overrides)
 
 

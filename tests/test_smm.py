@@ -244,6 +244,26 @@ def test_stage_rewards_follow_the_aux_updates():
     torch.testing.assert_close(sample["next", "reward"].squeeze(-1), log_q_after)  # the updated model's reward
 
 
+def test_value_network_option_trains_a_v_network_sac_v1():
+    """value_network=True: SACLoss with a V(s, z) net (SAC v1, the reference); its loss is in the update."""
+    from edl_torchrl.stages.explore import _SMMLearner
+
+    with pytest.raises(ValueError, match="needs sac_loss='torchrl'"):
+        SMMConfig(value_network=True)
+    torch.manual_seed(0)
+    learner = _SMMLearner(SMMConfig(hidden=(32, 32), value_network=True, sac_loss="torchrl"), "cpu")
+    sac_replay, _ = make_smm_replay_buffers(learner.reward, 256, batch_size=128)
+    sac_replay.extend(_transitions(256))
+    value_params = dict(learner.sac_loss.value_network_params.flatten_keys().items())
+    before = {k: v.detach().clone() for k, v in value_params.items()}
+    out = learner.sac_loss(sac_replay.sample())
+    assert "loss_value" in out.keys() and out["loss_value"] > 0
+    learner.sac_update(sac_replay.sample())
+    assert any(not torch.equal(before[k], v) for k, v in value_params.items())  # V moved with the update
+    target = dict(learner.sac_loss.target_value_network_params.flatten_keys().items())
+    assert set(target) == set(value_params)
+
+
 # ------------------------------------------------------------------------------------------ config / artifact
 def test_config_validation_and_maze_defaults():
     with pytest.raises(ValueError, match="reward_mode"):

@@ -10,7 +10,7 @@ from edl_torchrl.modules.actors import (
 from edl_torchrl.modules.discriminators import GaussianSkillModel, SkillDiscriminator
 from edl_torchrl.modules.distributions import BetaConcentrations, ScaledBeta
 from edl_torchrl.modules.vqvae import VQVAE, DatasetNormalizer, VQVAEOutput
-from edl_torchrl.modules.sac import GaussianHead, SkillMixtureMLP, make_mixture_actor, make_q_critic
+from edl_torchrl.modules.sac import GaussianHead, SkillMixtureMLP, make_mixture_actor, make_q_critic, make_state_value
 from edl_torchrl.modules.vae import VAEDensity
 
 __all__ = [
@@ -31,5 +31,6 @@ __all__ = [
     "GaussianHead",
     "make_mixture_actor",
     "make_q_critic",
+    "make_state_value",
     "VAEDensity",
 ]

@@ -27,7 +27,7 @@ from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 
 from edl_torchrl.modules.actors import TensorModule, TensorValueOperator
 
-__all__ = ["SkillMixtureMLP", "GaussianHead", "make_mixture_actor", "make_q_critic"]
+__all__ = ["SkillMixtureMLP", "GaussianHead", "make_mixture_actor", "make_q_critic", "make_state_value"]
 
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
 
@@ -152,3 +152,18 @@ def make_q_critic(
     net = MLP(in_features=obs_dim + action_dim + num_skills, out_features=1, num_cells=list(hidden),
               activation_class=nn.ReLU, device=device)
     return TensorValueOperator(net, in_keys=list(in_keys), out_keys=["state_action_value"])
+
+
+def make_state_value(
+    num_skills: int,
+    obs_dim: int = 2,
+    *,
+    hidden: Sequence[int] = (128, 128, 128),
+    in_keys: Sequence[str] = ("observation", "skill"),
+    device: torch.device | str = "cpu",
+) -> ValueOperator:
+    """V(s, z): a ``ValueOperator`` MLP on ``concat(s, one_hot z)`` → ``"state_value"`` (the reference's SAC v1
+    value network, 6 → 128×3 → 1; ``SACLoss(value_network=...)`` adds its polyak target)."""
+    net = MLP(in_features=obs_dim + num_skills, out_features=1, num_cells=list(hidden),
+              activation_class=nn.ReLU, device=device)
+    return TensorValueOperator(net, in_keys=list(in_keys), out_keys=["state_value"])

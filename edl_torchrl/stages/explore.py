@@ -143,6 +143,8 @@ class SMMConfig:
     #                                          ~3x faster on CPU); "torchrl": torchrl.objectives.SACLoss
     actor_q: str = "min"                     # actor loss on min(Q1, Q2) (SAC v2) or "first": Q1 only (the
     #                                          reference, §6; needs sac_loss="fused")
+    value_network: bool = False              # True: SAC v1 as the reference (§6): a V(s, z) network and its
+    #                                          polyak target give the Q target; needs sac_loss="torchrl"
     save_states_every: int = 5               # save_buffer_freq
     states_epoch: int | None = None          # which saved buffer the Discover stage reads (None: last)
 
@@ -155,6 +157,8 @@ class SMMConfig:
             raise ValueError(f"actor_q must be one of {ACTOR_Q}, got {self.actor_q!r}")
         if self.actor_q == "first" and self.sac_loss != "fused":
             raise ValueError("actor_q='first' (the reference's Q1-only actor loss) needs sac_loss='fused'")
+        if self.value_network and self.sac_loss != "torchrl":
+            raise ValueError("value_network=True (SAC v1, the reference's V network) needs sac_loss='torchrl'")
         for name in ("num_skills", "epochs", "steps_per_epoch", "batch_size", "num_envs", "max_episode_steps"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -256,16 +260,19 @@ class SMMArtifact:
 
 def _build_smm_modules(config: SMMConfig, device) -> dict[str, torch.nn.Module]:
     from edl_torchrl.modules.discriminators import SkillDiscriminator
-    from edl_torchrl.modules.sac import make_mixture_actor, make_q_critic
+    from edl_torchrl.modules.sac import make_mixture_actor, make_q_critic, make_state_value
     from edl_torchrl.modules.vae import VAEDensity
 
     K = config.num_skills
-    return {
+    modules = {
         "actor": make_mixture_actor(K, hidden=config.hidden, separate_policies=config.separate_policies, device=device),
         "qvalue": make_q_critic(K, hidden=config.hidden, device=device),
         "discriminator": SkillDiscriminator(K, hidden=config.hidden, device=device),
         "density": VAEDensity(2 + K, code_size=config.vae_code_size, hidden=config.hidden, device=device),
     }
+    if config.value_network:
+        modules["value"] = make_state_value(K, hidden=config.hidden, device=device)
+    return modules
 
 
 _STORED_KEYS = ("observation", "skill", "skill_id", "action",
@@ -302,6 +309,8 @@ class _SMMLearner(torch.nn.Module):
         # TorchRL's SAC v2 (twin Q, no V network), fixed temperature. See explore_smm's docstring for how it
         # differs from the reference's V-network SAC.
         loss_class, extra = (FusedSACLoss, {"actor_q": config.actor_q}) if config.sac_loss == "fused" else (SACLoss, {})
+        if config.value_network:  # SAC v1: Q target from V_targ(s', z), V regressed on min Q - alpha log pi
+            extra["value_network"] = modules["value"]
         self.sac_loss = loss_class(self.actor, qvalue_template, num_qvalue_nets=2, alpha_init=config.alpha,
                                 fixed_alpha=True, loss_function=config.qvalue_loss, delay_qvalue=True, **extra)
         self.sac_loss.make_value_estimator(gamma=config.gamma)
@@ -333,12 +342,16 @@ class _SMMLearner(torch.nn.Module):
         """One SACLoss step (actor + twin critics, one optimizer) and a soft target update."""
         out = self.sac_loss(batch)
         loss = out["loss_actor"] + out["loss_qvalue"]
+        extra = {}
+        if "loss_value" in out.keys():  # SAC v1 (value_network=True): the reference sums all three
+            loss = loss + out["loss_value"]
+            extra["loss_value"] = out["loss_value"]
         self.sac_optim.zero_grad(set_to_none=True)
         loss.backward()
         self.sac_optim.step()
         self.target_updater.step()
         self._accumulate(loss_actor=out["loss_actor"], loss_qvalue=out["loss_qvalue"], entropy=out["entropy"],
-                         reward=batch.get(("next", "reward")).mean())
+                         reward=batch.get(("next", "reward")).mean(), **extra)
         self._count += 1
 
     def _accumulate(self, **values: torch.Tensor) -> None:
@@ -453,7 +466,9 @@ def explore_smm(
     Differences from the reference's SAC (§6), by choice of TorchRL's ``SACLoss`` (v2):
       * no V network: the Q target is ``r + gamma * (min_i Q_targ_i(s', a') - alpha log pi(a'|s'))``
         with target copies of both Q networks (initialised as copies), where the reference bootstraps from
-        a separately trained, separately initialised V_targ;
+        a separately trained, separately initialised V_targ (``value_network=True`` with ``sac_loss="torchrl"``
+        gives ``SACLoss``'s v1: a V(s, z) network regressed on ``min Q - alpha log pi``, the Q target from its
+        polyak copy, initialised as a copy);
       * the actor loss uses ``min(Q1, Q2)`` and one action sample (reference: Q1 only, a second sample);
       * ``log pi`` includes the constant Jacobian of the ×0.95 action scaling (shifts values by a constant);
       * the task-goal "complete" flag (a leak, §11.6) is not used: episodes end by truncation only, which
