@@ -29,7 +29,6 @@ from torchrl.envs import TransformedEnv
 
 from edl_torchrl.envs import PointMazeEnv, get_maze
 from edl_torchrl.eval import (
-    goal_success,
     plot_curves,
     plot_reward_landscapes,
     plot_skills,
@@ -164,9 +163,9 @@ class EDLEvaluator:
         seed = self.seed + 1 + 1000 * epoch  # per-epoch seeds: identical numbers after a resume
         rollouts = rollout_skills(actor, self.env, rollouts_per_skill=self.rollouts, skill_ids=self.skill_ids,
                                   start_state="center", reward=self.reward, seed=seed, keep_data=False)
-        success = goal_success(rollouts.positions, self.goals, SUCCESS_RADIUS)
-        metrics = {"cell_coverage": rollouts.coverage(self.maze), "final_spread": float(rollouts.final_spread().mean()),
-                   "skills_reaching_goal": int((success > 0.5).sum())}
+        summary = rollouts.to_dict(self.maze, goals=self.goals, success_radius=SUCCESS_RADIUS)
+        metrics = {"cell_coverage": summary["cell_coverage"], "final_spread": summary["mean_final_spread"],
+                   "skills_reaching_goal": summary["skills_reaching_goal"]}
         if rollouts.returns is not None:
             metrics["eval_return"] = float(rollouts.returns.mean())
         if self.pairs is not None:
