@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from edl_torchrl.envs import Maze, get_maze, maze_names
+from edl_torchrl.envs import Maze, crosses_wall, get_maze, maze_names, soak_move
 from edl_torchrl.envs.maze import DOWN, LEFT, RIGHT, UP
 
 MAZES = ["square", "bottleneck", "corridor", "corridor_left", "tree"]
@@ -228,64 +228,115 @@ def test_depth_cap_and_collision_count():
     torch.testing.assert_close(out, torch.tensor([[-0.5, 0.5]]), atol=1e-5, rtol=0)
 
 
-# ---------------------------------------------------------------------- soak: 1e6 random steps per maze
-def _crosses_wall(maze: Maze, p: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
-    """Whether the straight segment p -> q crosses a unit wall (checked on the dense wall grid)."""
-    crossed = torch.zeros(p.shape[0], dtype=torch.bool)
-    for axis, (neg_side, pos_side) in enumerate([(LEFT, RIGHT), (DOWN, UP)]):
-        other = 1 - axis
-        cell = torch.round(p[:, axis])
-        step = torch.round(q[:, axis]) - cell
-        moved = step != 0
-        boundary = cell + 0.5 * step
-        t = (boundary - p[:, axis]) / torch.where(moved, q[:, axis] - p[:, axis], 1.0)
-        at = p[:, other] + t * (q[:, other] - p[:, other])
-        before = torch.empty_like(p)
-        before[:, axis], before[:, other] = cell, torch.round(at)
-        side = torch.where(step > 0, pos_side, neg_side)
-        crossed |= moved & maze.wall_between(before, side)
-    return crossed
+# ---------------------------------------------------------------------- escapes through wall corners
+#: Float32 steps that left the maze before the contact point was kept inside its cell (issue 11):
+#: both axes reach their boundaries at almost the same fraction of the step, next to a corner.
+CORNER_ESCAPES = [
+    ("bottleneck", (6.506560802459717, 9.493908882141113), (-0.8049537539482117, 0.7473146915435791)),
+    ("bottleneck", (9.490710258483887, 1.4947993755340576), (0.7013127207756042, 0.39262154698371887)),
+    ("corridor", (-5.49228572845459, -0.05041646957397461), (-0.01290515623986721, -0.7521215677261353)),
+    ("corridor", (-5.498015880584717, 0.4959491491317749), (-0.15877564251422882, 0.32419559359550476)),
+]
 
 
-def _soak(maze: Maze, seed: int = 3, num_envs: int = 16384, steps: int = 62):
-    """Random-action steps (1.016e6 by default); yields (pos, delta, new) per batched step."""
-    g = torch.Generator().manual_seed(seed)
-    pos = maze.sample_start(num_envs, generator=g)
-    assert (maze.cell_index(pos) >= 0).all()
-    for step in range(steps):
-        delta = (torch.rand(num_envs, 2, generator=g) * 2 - 1) * 0.95
-        if step % 8 == 0:  # extreme actions too: full-range, diagonal
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("corner_rule", ["reference", "exact"])
+@pytest.mark.parametrize("name, start, delta", CORNER_ESCAPES)
+def test_corner_escapes_stay_inside(name, start, delta, corner_rule, dtype):
+    maze = get_maze(name, corner_rule=corner_rule)
+    walls = _unit_wall_keys(maze)
+    expected = reference_move(walls, start, delta, lambda: 0.005)  # the original's rule, float64
+    assert maze.cell_index(torch.tensor([expected])).item() >= 0
+    pos, step = torch.tensor([start], dtype=dtype), torch.tensor([delta], dtype=dtype)
+    for seed in range(20):
+        out = maze.move(pos, step, generator=torch.Generator().manual_seed(seed))
+        assert out.dtype == dtype
+        assert maze.cell_index(out).item() >= 0, (seed, out.tolist())
+        assert not crosses_wall(maze, pos, out).any()
+        assert out[0].tolist() == pytest.approx(expected, abs=0.011)  # ρ ~ U[0, 0.01) vs the fixed 0.005
+
+
+def test_original_escapes_in_float64_only_when_aimed_at_a_corner_to_the_ulp():
+    """The original's structure (reference_move, float64) escapes by the same mechanism when the
+    two crossings coincide to within float64 rounding; ``Maze.move`` does not, in either dtype."""
+    maze = get_maze("bottleneck", corner_rule="reference")
+    walls, rng, escapes = _unit_wall_keys(maze), random.Random(0), []
+    for _ in range(400):  # aim (x, y) at the corner (6.5, 9.5) to within 3 ulps
+        dx, dy, r = -rng.uniform(0.3, 0.95), rng.uniform(0.3, 0.95), rng.uniform(0.001, 0.5)
+        x, y = 6.5 - r * dx, 9.5 - r * dy
+        x, y = x + rng.randint(-3, 3) * math.ulp(x), y + rng.randint(-3, 3) * math.ulp(y)
+        out = reference_move(walls, (x, y), (dx, dy), lambda: 0.005)
+        if maze.cell_index(torch.tensor([out], dtype=torch.float64)).item() < 0:
+            escapes.append(((x, y), (dx, dy)))
+    assert len(escapes) > 50  # about half of such steps leave the maze in the original
+    pos = torch.tensor([e[0] for e in escapes], dtype=torch.float64)
+    delta = torch.tensor([e[1] for e in escapes], dtype=torch.float64)
+    for dtype in (torch.float64, torch.float32):
+        out = maze.move(pos.to(dtype), delta.to(dtype), generator=torch.Generator().manual_seed(0))
+        assert (maze.cell_index(out) >= 0).all()
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("name", MAZES)
+def test_soak_exact_corner_rule_never_leaves_free_space(name, dtype):
+    report = soak_move(get_maze(name, corner_rule="exact"), 2_000_000, num_envs=8192, seed=3, dtype=dtype)
+    assert report.steps >= 2_000_000
+    assert report.escapes == 0 and report.wall_crossings == 0, report.examples
+
+
+def test_soak_counts_escapes_and_crossings():
+    """The soak's counters see a maze whose walls do not enclose its cells (no outer wall on the
+    right): agents walk out, are counted and put back at start states."""
+    open_maze = Maze(cells=[(0, 0), (1, 0)], walls=[((-0.5, -0.5), (-0.5, 0.5)), ((-0.5, 0.5), (1.5, 0.5)),
+                                                   ((-0.5, -0.5), (1.5, -0.5))])
+    report = soak_move(open_maze, 20_000, num_envs=100, seed=0)
+    assert report.escapes > 100 and len(report.examples) == 8
+    start, delta, end = report.examples[0]
+    assert open_maze.cell_index(torch.tensor([start])).item() >= 0 > open_maze.cell_index(torch.tensor([end])).item()
+    assert report.wall_crossings == 0  # walking out through the open side crosses no wall
+    with pytest.raises(ValueError, match="steps"):
+        soak_move(open_maze, 0)
+
+
+def test_crosses_wall_counts_walls_not_grazed_end_points():
+    maze = get_maze("bottleneck")
+    # through the middle of the wall x = 6.5 (3.5 < y < 9.5), and along a chord grazing its lower end
+    # point (6.5, 3.5) exactly; then through the door of the start room (no wall)
+    start = torch.tensor([[6.9, 5.0], [6.884550094604492, 3.884550094604492], [4.2, 1.0]])
+    end = torch.tensor([[6.1, 5.0], [5.934550285339355, 2.934550046920776], [5.1, 1.0]])
+    assert crosses_wall(maze, start, end).tolist() == [True, False, False]
+
+
+def test_cell_index_keeps_float64():
+    maze = get_maze("bottleneck")
+    inside = torch.tensor([[9.499999722346004, 7.6]], dtype=torch.float64)  # rounds to 9.5 in float32
+    assert maze.cell_index(inside).item() == maze.cell_index(torch.tensor([[9.0, 8.0]])).item()
+
+
+@pytest.mark.parametrize("name", MAZES)
+def test_soak_reference_corner_rule_leaks_only_as_the_original_does(name):
+    """The original's 0.999 rule lets ~1e-5 of random steps pass a wall corner (Maze doc); every
+    such step of the float32 reference rule must be one the float64 original makes too (a few
+    decisions lie within float32 precision of a rounding boundary, hence a small allowance)."""
+    maze = get_maze(name, corner_rule="reference")
+    walls, crossings, mismatches = _unit_wall_keys(maze), 0, 0
+    g = torch.Generator().manual_seed(3)
+    pos = maze.sample_start(16384, generator=g)
+    for step in range(62):
+        delta = (torch.rand(16384, 2, generator=g) * 2 - 1) * 0.95
+        if step % 8 == 0:  # full-range diagonal pushes too
             delta = torch.sign(delta) * 0.95
         new = maze.move(pos, delta, generator=g)
-        assert ((new - pos).abs() <= 0.95 + 1e-5).all()
-        yield pos, delta, new
-        pos = new
-
-
-@pytest.mark.parametrize("name", MAZES)
-def test_soak_exact_corner_rule_never_leaves_free_space(name):
-    maze = get_maze(name, corner_rule="exact")
-    for step, (pos, _, new) in enumerate(_soak(maze)):
-        assert (maze.cell_index(new) >= 0).all(), f"left the free cells at step {step}"
-        assert not _crosses_wall(maze, pos, new).any(), f"crossed a wall at step {step}"
-
-
-@pytest.mark.parametrize("name", MAZES)
-def test_soak_reference_corner_rule_leaks_only_as_the_reference_does(name):
-    """The original's 0.999 rule lets ~1e-5 of random steps pass a wall corner (§2.3, Maze doc).
-    Those near-corner steps must be ones where the scalar (float64) reference does the same; a
-    few decisions there lie within float32 precision of a rounding boundary (~1 in 30 of them),
-    so a small share of mismatches is allowed."""
-    maze = get_maze(name)
-    walls, crossings, mismatches = _unit_wall_keys(maze), 0, 0
-    for pos, delta, new in _soak(maze):
-        crossed = _crosses_wall(maze, pos, new) & (maze.cell_index(pos) >= 0)
+        crossed = crosses_wall(maze, pos, new) & (maze.cell_index(pos) >= 0)
         crossings += int(crossed.sum())
         for i in crossed.nonzero().squeeze(1).tolist():  # compare with a fixed ρ
             p, d = pos[i].double().tolist(), delta[i].double().tolist()
             ours = maze.move(pos[i : i + 1], delta[i : i + 1], repulsion=0.005)[0].tolist()
             mismatches += ours != pytest.approx(reference_move(walls, p, d, lambda: 0.005), abs=1e-4)
+        pos = new
     assert crossings < 1e-4 * 16384 * 62
+    if not name.startswith("corridor"):  # a straight corridor has no inner corner to cut
+        assert crossings > 0
     assert mismatches <= max(1, crossings // 5)
 
 

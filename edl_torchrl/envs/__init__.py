@@ -1,10 +1,12 @@
 """Point-maze environments: geometry and physics (``Maze``), the batched TorchRL env
-(``PointMazeEnv``) and single-env gymnasium versions (``PointMazeGymEnv``, ``register_gym_envs``)."""
+(``PointMazeEnv``), single-env gymnasium versions (``PointMazeGymEnv``, ``register_gym_envs``) and a
+physics soak (``soak_move``)."""
 from .gym_env import GYM_IDS, PointMazeGymEnv, register_gym_envs
 from .maze import LAYOUTS, Maze, get_maze, maze_names
 from .point_maze import ACTION_RANGE, PointMazeEnv
+from .soak import SoakReport, crosses_wall, soak_move
 
 __all__ = [
     "ACTION_RANGE", "GYM_IDS", "LAYOUTS", "Maze", "PointMazeEnv", "PointMazeGymEnv",
-    "get_maze", "maze_names", "register_gym_envs",
+    "SoakReport", "crosses_wall", "get_maze", "maze_names", "register_gym_envs", "soak_move",
 ]

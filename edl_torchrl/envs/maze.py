@@ -61,8 +61,18 @@ class Maze:
             corner (when the two axes cross within ~0.1 % of the step of each other) this uses
             the wrong cell and the agent passes through a wall corner (about 1.7e-5 of random
             steps: in a 12.5M-step run some 200 steps would cross walls, e.g. leave the
-            bottleneck's start room without using the door). The default departs from the code
-            here because the paper's claims rest on walls being walls.
+            bottleneck's start room without using the door, or, in the square and tree mazes,
+            enter a wall block and from there the outside). The original does this too, in
+            float64: it is its rule, not a rounding effect, so the reference rule keeps it. The
+            default departs from the code here because the paper's claims rest on walls being
+            walls.
+
+    Under both rules a collision's contact point is kept inside the cell it has reached (see
+    ``_settle_other_axis``): without that, a float32 step aimed within ~1e-7 of a corner where
+    two walls meet (about one step in 8M with random actions) could end outside the maze. The
+    original has the same structure in float64, where it escapes only for a step aimed at a
+    corner to within float64 rounding (~1e-16; never seen in practice); ``benchmarks/maze_physics.py``
+    soaks every maze and rule and prints escapes per million steps.
 
     Raises:
         ValueError: walls off the half-integer grid or not axis-aligned, cells that are not
@@ -289,7 +299,9 @@ class Maze:
                 for the paper's mazes) so that a float32 agent never rests exactly on a wall.
 
         Returns:
-            the new positions [..., 2].
+            the new positions [..., 2], float64 if either input is float64, else float32. Every
+            returned position lies in the free cells when ``pos`` does (with the ``"reference"``
+            corner rule, except where that rule cuts a wall corner, as the original does).
         """
         if pos.shape[-1:] != (2,) or delta.shape != pos.shape:
             raise ValueError(f"move expects pos and delta of the same shape [..., 2], got "
@@ -302,8 +314,9 @@ class Maze:
             if not (float(high) < 1.0 and float(low) > -1.0):
                 raise ValueError("move needs |delta| < 1 per axis (actions are bounded by 0.95)")
         shape = pos.shape
-        pos = pos.reshape(-1, 2).to(device=self.device, dtype=torch.float32)
-        delta = delta.reshape(-1, 2).to(device=self.device, dtype=torch.float32)
+        dtype = torch.float64 if torch.float64 in (pos.dtype, delta.dtype) else torch.float32
+        pos = pos.reshape(-1, 2).to(device=self.device, dtype=dtype)
+        delta = delta.reshape(-1, 2).to(device=self.device, dtype=dtype)
         new_pos, _ = self._move(pos, delta, self._repulsion(generator, repulsion))
         return new_pos.reshape(shape)
 
@@ -361,7 +374,7 @@ class Maze:
             if moving_axes == 0:
                 break
             moving_axes -= 1
-            hit, frac, step, bound = self._detect(pos, delta)
+            hit, frac, step, bound, cell, first_flags = self._detect(pos, delta, order=depth == 0)
             collided = torch.maximum(hit[0], hit[1])
             if blocked is None:
                 blocked = collided
@@ -379,21 +392,43 @@ class Maze:
                 if rho is None:
                     rho = rho_fn(pos.shape[1])
                 # collision axis: the wall's coordinate (= the contact point) pushed back by rho;
-                # other axis: the contact point. Blend by the 0/1 axis flags.
+                # other axis: the contact point, kept on the side of its own boundary that the
+                # crossing order decided. Blend by the 0/1 axis flags.
                 pos = torch.addcmul(contact, on_axis, (bound - step * rho).sub_(contact))
+                if depth == 0:  # later levels move along one axis only: nothing to settle
+                    pos = self._settle_other_axis(pos, on_axis, cell, step, first_flags, hit)
                 delta = on_axis.flip(0).mul_(delta).mul_(1.0 - first)  # slide along the wall
             else:
                 pos, delta = contact, torch.zeros_like(delta)
         return pos + delta, blocked
 
-    def _detect(self, pos: torch.Tensor, delta: torch.Tensor):
+    def _settle_other_axis(self, pos, on_axis, cell, step, first_flags, hit) -> torch.Tensor:
+        """Keep the contact point's non-colliding coordinate inside the cell it has reached.
+
+        After a collision on one axis, the other axis has passed its boundary iff it reached it
+        first and no wall stands there (``first_flags``, ``hit``). In exact arithmetic the contact point
+        lies inside that cell; in floating point, when both crossings happen at almost the same
+        fraction of the step (next to a corner where two walls meet), it can land on the
+        boundary or just past it, and rounding half to even then places the agent in the cell
+        behind a wall (outside the maze, say), from which no later crossing is detected. So
+        that coordinate is clamped into the cell, at least ``_min_repulsion`` (~2 float32 ulps)
+        from its sides: a change of at most that much, and only next to a boundary.
+        """
+        reached = torch.addcmul(cell, step, first_flags.mul_(1.0 - hit))
+        half = 0.5 - self._min_repulsion
+        inside = torch.clamp(pos, reached - half, reached + half)
+        return torch.addcmul(pos, on_axis.flip(0), inside.sub_(pos))
+
+    def _detect(self, pos: torch.Tensor, delta: torch.Tensor, order: bool = True):
         """Per-axis boundary crossings of ``pos -> pos + delta`` ([2, N]) and the walls blocking them.
 
-        Returns (hit, frac, step, bound), each [2, N]: hit = 1.0 where the crossed boundary is a
-        wall of the cell the agent is in just before crossing; frac = the fraction of the step
-        at which the boundary is reached (meaningful where a boundary is crossed); step =
-        round(pos + delta) - round(pos) in {-1, 0, 1} (= sign(delta) where crossing); bound =
-        round(pos) + step / 2, the boundary crossed.
+        Returns (hit, frac, step, bound, cell, first_flags), each [2, N]: hit = 1.0 where the crossed
+        boundary is a wall of the cell the agent is in just before crossing; frac = the fraction
+        of the step at which the boundary is reached (meaningful where a boundary is crossed);
+        step = round(pos + delta) - round(pos) in {-1, 0, 1} (= sign(delta) where crossing);
+        bound = round(pos) + step / 2, the boundary crossed; cell = round(pos); first_flags = 1.0
+        where this axis reaches its boundary before the other axis reaches its own (ties: y
+        first; None when ``order`` is False and the rule is "reference").
         """
         cell = torch.round(pos)  # half to even, like np.round
         step = torch.round(pos + delta).sub_(cell)
@@ -401,20 +436,22 @@ class Maze:
         # r = (boundary - pos) / delta; where nothing is crossed the denominator is delta + 2 so
         # that |r| <= 0.5 stays small and finite there (the wall tables' step-0 entries mask it)
         frac = (bound - pos).div_(torch.addcmul(delta, step, step, value=-2.0).add_(2.0))  # step² = |step|
+        first_flags = None
+        if order or self.corner_rule == "exact":  # x strictly first; y first on ties
+            first_flags = torch.stack((frac[0] < frac[1], frac[1] <= frac[0])).to(pos.dtype)
         # cell just before each crossing, in the *other* axis' coordinate (row 0: the y of the
         # cell before the x crossing; row 1: the x before the y crossing). On the crossing axis
         # it is always the current cell.
         if self.corner_rule == "reference":  # round(pos + 0.999 r delta)
             before = torch.round(torch.addcmul(pos.flip(0), frac, delta.flip(0), value=PRE_CROSSING))
-        else:  # "exact": the other axis' cell has changed iff it crossed first (tie: y first)
-            other_first = torch.stack((frac[1] <= frac[0], frac[0] < frac[1]))
-            before = torch.addcmul(cell.flip(0), step.flip(0), other_first)
+        else:  # "exact": the other axis' cell has changed iff it crossed first
+            before = torch.addcmul(cell, step, first_flags).flip(0)
         own = torch.minimum((cell - self._grid_origin).clamp_(min=0.0), self._grid_max)
         other = torch.minimum((before - self._grid_origin_flipped).clamp_(min=0.0), self._grid_max_flipped)
         index = torch.addcmul(step + self._table_offset, own, self._index_weight_own)
         index = torch.addcmul(index, other, self._index_weight_other).long()
-        hit = self._wall_table_xy.index_select(0, index.view(-1)).view_as(pos)
-        return hit, frac, step, bound
+        hit = self._wall_table_xy.index_select(0, index.view(-1)).view_as(pos).to(pos.dtype)
+        return hit, frac, step, bound, cell, first_flags
 
     # ------------------------------------------------------------------ sampling
     def sample_uniform(
@@ -467,7 +504,8 @@ class Maze:
         (-1 outside the free cells). Points on a cell boundary round half to even, like ``move``."""
         if pos.shape[-1:] != (2,):
             raise ValueError(f"cell_index expects positions [..., 2], got {tuple(pos.shape)}")
-        cell = torch.round(pos.to(self.device, torch.float32))
+        dtype = pos.dtype if pos.dtype in (torch.float32, torch.float64) else torch.float32
+        cell = torch.round(pos.to(self.device, dtype))  # float64 stays float64: 9.4999997 is cell 9
         gx, gy = cell[..., 0] - self._grid_x0, cell[..., 1] - self._grid_y0
         inside = (gx >= 0) & (gx < self._grid_w) & (gy >= 0) & (gy < self._grid_h)
         flat = (gx.clamp(0, self._grid_w - 1) * self._grid_h + gy.clamp(0, self._grid_h - 1)).long()
