@@ -33,6 +33,7 @@ from torch import Tensor
 
 from edl_torchrl.modules.vqvae import VQVAE
 from edl_torchrl.objectives.vqvae import VQVAELoss
+from edl_torchrl.optim import make_adam
 
 __all__ = ["DiscoverConfig", "DiscoverArtifact", "discover", "as_states"]
 
@@ -310,8 +311,8 @@ def discover(
         generator=generator,
     ).fit_normalizer(data)
     loss_module = VQVAELoss(vqvae, beta=config.beta)
-    fused = data.device.type in ("cpu", "cuda")
-    optimizer = torch.optim.Adam(vqvae.parameters(), lr=config.lr, eps=config.adam_eps, fused=fused)
+    # plain torch Adam, as the original's VQ-VAE script (its RL learners use the eps-hat form)
+    optimizer = make_adam(vqvae.parameters(), lr=config.lr, eps=config.adam_eps, form="torch")
     losses = torch.empty(config.num_iterations, device=data.device)
     start, wall_time = 0, 0.0
 

@@ -26,6 +26,7 @@ import torch
 from tensordict import TensorDict
 
 from edl_torchrl.objectives.smm import ACTOR_Q
+from edl_torchrl.optim import ADAM_FORMS, make_adam
 
 __all__ = ["explore_oracle", "explore_random", "save_states", "load_states", "SMMConfig", "SMMArtifact",
            "explore_smm", "make_smm_replay_buffers"]
@@ -127,7 +128,9 @@ class SMMConfig:
     lr: float = 1e-3                         # policy and critics (one Adam, as the reference)
     discriminator_lr: float = 1e-3           # aux optimizer default
     density_lr: float = 1e-2                 # density_params.learning_rate
-    adam_eps: float = 1e-3                   # SharedAdam's eps (§3.7); 1e-8 for PyTorch's default
+    adam_eps: float = 1e-3                   # the original code's eps; 1e-8 for PyTorch's default
+    adam: str = "original"                   # SAC and aux optimisers: eps before bias correction, as the
+    #                                          original code ("torch": torch.optim.Adam's form)
     hidden: tuple[int, ...] = (128, 128, 128)
     separate_policies: bool = True           # K stacked policies (SMM's mixture); False: one conditioned net
     nu_discriminator: float = 1.0            # im_params.nu
@@ -151,6 +154,8 @@ class SMMConfig:
     def __post_init__(self) -> None:
         if self.reward_mode not in _REWARD_MODES:
             raise ValueError(f"reward_mode must be one of {_REWARD_MODES}, got {self.reward_mode!r}")
+        if self.adam not in ADAM_FORMS:
+            raise ValueError(f"adam must be one of {ADAM_FORMS}, got {self.adam!r}")
         if self.sac_loss not in _SAC_LOSSES:
             raise ValueError(f"sac_loss must be one of {_SAC_LOSSES}, got {self.sac_loss!r}")
         if self.actor_q not in ACTOR_Q:
@@ -280,12 +285,6 @@ _STORED_KEYS = ("observation", "skill", "skill_id", "action",
                 ("next", "reward"), ("next", "done"), ("next", "terminated"), ("next", "truncated"))
 
 
-def _adam(params, lr: float, eps: float, device) -> torch.optim.Adam:
-    """Adam, with the fused kernel where PyTorch has one (CPU, CUDA): ~2.5x faster steps on small nets."""
-    fused = torch.device(device).type in ("cpu", "cuda")
-    return torch.optim.Adam(params, lr=lr, eps=eps, fused=fused or None)
-
-
 class _SMMLearner(torch.nn.Module):
     """The update side of SMM: models, losses, optimizers and one cycle's updates (aux + SAC)."""
 
@@ -319,11 +318,11 @@ class _SMMLearner(torch.nn.Module):
         self.discriminator_loss = DiscriminatorLoss(self.discriminator, coeff=config.discriminator_coeff)
         self.vae_loss = VAELoss(self.density, beta=config.vae_beta, coeff=config.density_coeff)
         sac_params = [p for p in self.sac_loss.parameters() if p.requires_grad]
-        self.sac_optim = _adam(sac_params, lr=config.lr, eps=config.adam_eps, device=device)
-        self.aux_optim = _adam(
+        self.sac_optim = make_adam(sac_params, lr=config.lr, eps=config.adam_eps, form=config.adam)
+        self.aux_optim = make_adam(
             [{"params": list(self.discriminator.parameters()), "lr": config.discriminator_lr},
              {"params": list(self.density.parameters()), "lr": config.density_lr}],
-            lr=config.discriminator_lr, eps=config.adam_eps, device=device)
+            lr=config.discriminator_lr, eps=config.adam_eps, form=config.adam)
         self._stats: dict[str, torch.Tensor] = {}
         self._count = 0
 

@@ -50,7 +50,8 @@ final_bootstrap="never")`` (or marks ``("next", "terminated")`` itself and uses 
 
 Faithfulness switches (edl_reference §11), defaults follow the reference code
 ----------------------------------------------------------------------------
-* ``adam_eps = 1e-3`` (§3.7, §11.8; PyTorch's default is 1e-8).
+* ``adam_eps = 1e-3`` and ``adam = "original"``: eps added before bias correction, as the original code's
+  optimiser (``"torch"``: ``torch.optim.Adam``'s form; PyTorch's default eps is 1e-8).
 * ``final_bootstrap = "task_goal"``: the MI baselines bootstrap the last step with (1 - complete) V(s_T),
   where complete = within 0.15 of a *task goal* drawn in ``maze.goal_cells`` (§4.1, §11.6, a leak that
   almost never triggers). ``"always"`` is plain truncation bootstrapping, ``"never"`` drops the final
@@ -106,6 +107,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import ClipPPOLoss, LossModule
 from torchrl.objectives.value import GAE
 
+from edl_torchrl.optim import ADAM_FORMS, make_adam
 from edl_torchrl.transforms import IntrinsicReward
 
 __all__ = [
@@ -136,7 +138,9 @@ class LearnConfig:
         ppo_epochs: passes over each batch (``update_epochs_per_rollout`` = 4).
         num_minibatches: minibatches per pass (``n_mini_batches`` = 10: 250 transitions each).
         lr: Adam learning rate of policy + value (3e-4).
-        adam_eps: Adam eps (reference 1e-3, §11.8; PyTorch default 1e-8).
+        adam_eps: Adam eps (the original code's 1e-3; PyTorch's default is 1e-8).
+        adam: where Adam adds eps (policy + value and reward-model optimisers): "original" (before bias
+            correction, the original code's form; see :mod:`edl_torchrl.optim`) or "torch".
         gamma: discount (0.99).
         gae_lambda: GAE lambda (0.98).
         entropy_coeff: weight of the entropy bonus, per action dim (0.025, see module doc).
@@ -176,6 +180,7 @@ class LearnConfig:
     num_minibatches: int = 10
     lr: float = 3e-4
     adam_eps: float = 1e-3
+    adam: str = "original"
     gamma: float = 0.99
     gae_lambda: float = 0.98
     entropy_coeff: float = 0.025
@@ -217,6 +222,8 @@ class LearnConfig:
             raise ValueError(f"final_bootstrap must be one of {FINAL_BOOTSTRAP}, got {self.final_bootstrap!r}")
         if self.minibatch_sampler not in MINIBATCH_SAMPLERS:
             raise ValueError(f"minibatch_sampler must be one of {MINIBATCH_SAMPLERS}, got {self.minibatch_sampler!r}")
+        if self.adam not in ADAM_FORMS:
+            raise ValueError(f"adam must be one of {ADAM_FORMS}, got {self.adam!r}")
         if self.ppo_loss not in PPO_LOSSES:
             raise ValueError(f"ppo_loss must be one of {PPO_LOSSES}, got {self.ppo_loss!r}")
         if not 0.0 <= self.gamma <= 1.0 or not 0.0 <= self.gae_lambda <= 1.0:
@@ -447,16 +454,6 @@ def _scalar_metrics(out: TensorDictBase) -> dict[str, torch.Tensor]:
     return {key: value.detach() for key, value in out.items() if isinstance(value, torch.Tensor) and value.numel() == 1}
 
 
-def _adam(params, *, lr: float, eps: float) -> torch.optim.Adam:
-    """Adam (betas 0.9, 0.999, as the reference's SharedAdam) with the fused kernel when available (3-4x
-    less per-step overhead on CPU for these small networks); same update rule."""
-    params = [p for p in params if p.requires_grad]
-    try:
-        return torch.optim.Adam(params, lr=lr, eps=eps, fused=True)
-    except (RuntimeError, TypeError, ValueError):
-        return torch.optim.Adam(params, lr=lr, eps=eps)
-
-
 def _action_dim(actor: nn.Module) -> int:
     """Width of the actor's ``"action"`` (from its spec; 2 when it has none)."""
     spec = getattr(actor, "spec", None)
@@ -558,9 +555,10 @@ def learn(
     if reward is None and not source.rewards_included:
         raise ValueError("pass a reward module, or a source whose batches include rewards (rewards_included=True)")
     gae = GAE(gamma=config.gamma, lmbda=config.gae_lambda, value_network=critic, average_gae=False, device=device)
-    optimizer = _adam(loss_module.parameters(), lr=config.lr, eps=config.adam_eps)
+    optimizer = make_adam(loss_module.parameters(), lr=config.lr, eps=config.adam_eps, form=config.adam)
     model = getattr(model_loss, "model", None)
-    model_optimizer = (_adam(model_loss.parameters(), lr=config.model_lr, eps=config.model_adam_eps)
+    model_optimizer = (make_adam(model_loss.parameters(), lr=config.model_lr, eps=config.model_adam_eps,
+                                 form=config.adam)
                        if model_loss is not None else None)
     maze = getattr(_base_env(env), "maze", None)
     if config.final_bootstrap == "task_goal" and completion_fn is None and maze is None:
