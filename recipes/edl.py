@@ -31,6 +31,7 @@ from edl_torchrl.envs import PointMazeEnv, get_maze
 from edl_torchrl.eval import (
     plot_curves,
     plot_reward_landscapes,
+    plot_skill_epochs,
     plot_skills,
     rollout_skills,
     save_figure,
@@ -38,16 +39,13 @@ from edl_torchrl.eval import (
 from edl_torchrl.modules import make_beta_actor, make_value_critic
 from edl_torchrl.objectives.sibling_rivalry import SR_EPSILON, SR_HIDDEN_SIZES, SiblingRivalry
 from edl_torchrl.rewards.edl import REWARD_NAMES, SUCCESS_RADIUS, make_edl_reward
-from edl_torchrl.stages.discover import DiscoverConfig, discover
+from edl_torchrl.optim import ADAM_FORMS
+from edl_torchrl.stages.discover import DiscoverConfig, FixedCentroids, discover
 from edl_torchrl.stages.explore import explore_oracle, load_states, save_states
 from edl_torchrl.stages.learn import LearnConfig, learn
 from edl_torchrl.utils import RunDir
 
 EXPLORERS = ("oracle", "smm")
-START_ROOMS = {  # the bottleneck maze's start room is x, y < 4.5 (edl_reference §2.5)
-    "bottleneck": lambda s: (s[:, 0] < 4.5) & (s[:, 1] < 4.5),
-    "square_bottleneck": lambda s: (s[:, 0] < 4.5) & (s[:, 1] < 4.5),
-}
 
 
 def build_parser(description: str = __doc__, **defaults) -> argparse.ArgumentParser:
@@ -58,6 +56,13 @@ def build_parser(description: str = __doc__, **defaults) -> argparse.ArgumentPar
     p.add_argument("--explore", default="oracle", choices=EXPLORERS)
     p.add_argument("--smm-buffer", default=None, help="SMM run directory or states memmap (explore=smm)")
     p.add_argument("--smm-epoch", type=int, default=None, help="which saved SMM buffer (default: its config's)")
+    p.add_argument("--centroids", default=None,
+                   help="JSON {\"centroids\": [[x, y], ...], \"codebook\": [[...], ...]} (codebook optional): skip "
+                        "Explore and Discover and use these skill goals (without a codebook each skill's input is "
+                        "a fixed random code, --codebook-seed)")
+    p.add_argument("--codebook-seed", type=int, default=0, help="seed of the random codes for --centroids")
+    p.add_argument("--adam", default="original", choices=ADAM_FORMS,
+                   help="Adam's eps before bias correction (original, as the original code) or after it (torch)")
     p.add_argument("--epochs", type=int, default=50, help="Learn epochs (paper budget: 50)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu")
@@ -112,10 +117,10 @@ def build_learner(args, maze, artifact):
     env = TransformedEnv(PointMazeEnv(maze, num_envs=num_envs, max_steps=50, device=args.device, seed=args.seed),
                          make_skill_prior(args, artifact, args.seed))
     reward_kwargs = {"rectify": args.anti_goal == "rectified"} if sr else {}
-    reward = make_edl_reward(args.reward, artifact.vqvae, **reward_kwargs).to(args.device)
+    reward = make_edl_reward(args.reward, artifact.reward_model, **reward_kwargs).to(args.device)
     layers = args.hidden_layers or (len(SR_HIDDEN_SIZES) if sr else 2)
     hidden = (128,) * layers
-    code_size = artifact.vqvae.code_size
+    code_size = artifact.code_size
     actor = make_beta_actor(2, code_size, hidden, device=args.device)
     critic_keys = ("observation", "skill", "antigoal") if sr else ("observation", "skill")
     critic = make_value_critic(2 + code_size + (2 if sr else 0), hidden, in_keys=critic_keys, device=args.device)
@@ -163,9 +168,16 @@ class EDLEvaluator:
         seed = self.seed + 1 + 1000 * epoch  # per-epoch seeds: identical numbers after a resume
         rollouts = rollout_skills(actor, self.env, rollouts_per_skill=self.rollouts, skill_ids=self.skill_ids,
                                   start_state="center", reward=self.reward, seed=seed, keep_data=False)
-        summary = rollouts.to_dict(self.maze, goals=self.goals, success_radius=SUCCESS_RADIUS)
+        inside = self.maze.in_start_room if self.maze.start_room is not None else None
+        summary = rollouts.to_dict(self.maze, inside=inside, goals=self.goals, success_radius=SUCCESS_RADIUS)
         metrics = {"cell_coverage": summary["cell_coverage"], "final_spread": summary["mean_final_spread"],
-                   "skills_reaching_goal": summary["skills_reaching_goal"]}
+                   "skills_reaching_goal": summary["skills_reaching_goal"],
+                   # per skill (lists in skill order self.skill_ids): what the skills x epochs heat maps show
+                   "skill_goal_success": summary["goal_success"], "skill_final_spread": summary["final_spread"],
+                   "skill_mean_final": summary["mean_final_state"]}
+        if inside is not None:
+            metrics.update(skills_outside=summary["skills_outside"], skills_outside_by_mean=summary["skills_outside_by_mean"],
+                           skill_outside_share=summary["outside_share"], skill_mean_final_outside=summary["mean_final_outside"])
         if rollouts.returns is not None:
             metrics["eval_return"] = float(rollouts.returns.mean())
         if self.pairs is not None:
@@ -192,7 +204,7 @@ def eval_skills(args, artifact) -> list[int]:
 def learn_config(args, source) -> LearnConfig:
     overrides = source.learn_overrides if source is not None else {}
     return LearnConfig(epochs=args.epochs, updates_per_epoch=args.updates_per_epoch, num_envs=args.num_pairs,
-                       seed=args.seed, progress=not args.no_progress,
+                       seed=args.seed, progress=not args.no_progress, adam=args.adam,
                        normalize_advantage_per_skill=args.advantage_norm == "skill", **overrides)
 
 
@@ -200,7 +212,7 @@ def evaluate(args, maze, artifact, env, reward, actor, run: RunDir) -> dict:
     """Stage 4. Rollouts from the start cell's centre, coverage and the figures."""
     rollouts = rollout_skills(actor, env, rollouts_per_skill=args.eval_rollouts, skill_ids=eval_skills(args, artifact),
                               start_state="center", seed=args.seed, keep_data=False)
-    inside = START_ROOMS.get(maze.name)
+    inside = maze.in_start_room if maze.start_room is not None else None
     centroids = artifact.centroids().to(args.device)
     metrics = rollouts.to_dict(maze, inside=inside, goals=centroids[rollouts.skill_ids.to(args.device)],
                                success_radius=SUCCESS_RADIUS, mutual_information=True)
@@ -215,6 +227,11 @@ def evaluate(args, maze, artifact, env, reward, actor, run: RunDir) -> dict:
                         "loss_critic") if per_epoch.get(k)]
     if keys:
         save_figure(plot_curves(per_epoch, keys, x_key="epoch" if "epoch" in per_epoch else None), run / "curves.png")
+    panels = {name: per_epoch[key] for name, key in (("rollouts ending outside the start room", "skill_outside_share"),
+                                                    ("rollouts reaching the centroid", "skill_goal_success"))
+              if per_epoch.get(key)}
+    if panels:
+        save_figure(plot_skill_epochs(panels, skill_ids=eval_skills(args, artifact)), run / "skills_by_epoch.png")
     return metrics
 
 
@@ -226,11 +243,19 @@ def run(args) -> dict:
     run_dir.save_config({**run_dir.read_config(), "recipe": vars(args)})
     times = {}
 
+    layout = None
+    if args.centroids is not None:  # a fixed layout replaces Explore and Discover
+        if args.reward == "posterior":
+            raise ValueError("--reward posterior needs a VQ-VAE; --centroids gives goals only")
+        layout = FixedCentroids.from_json(args.centroids, codebook_seed=args.codebook_seed, maze=maze)
+        run_dir.save_config({**run_dir.read_config(), "fixed_centroids": layout.summary()})
+
     # 1. Explore -------------------------------------------------------------------------------------
     tic = time.perf_counter()
-    if run_dir.stage_done("explore"):
+    states = None
+    if layout is None and run_dir.stage_done("explore"):
         states = load_states(run_dir / "explore")
-    else:
+    elif layout is None:
         states = explore_states(args, maze, run_dir)
         save_states(states, run_dir / "explore")
         run_dir.mark_stage_done("explore", source=args.explore, num_states=int(states.shape[0]))
@@ -238,10 +263,13 @@ def run(args) -> dict:
 
     # 2. Discover ------------------------------------------------------------------------------------
     tic = time.perf_counter()
-    discover_config = DiscoverConfig(num_iterations=args.vqvae_iterations, compile=args.compile_vqvae)
-    artifact = discover(states, discover_config, run_dir=run_dir / "discover", device=args.device, seed=args.seed,
-                        maze=maze, progress=not args.no_progress)
-    run_dir.mark_stage_done("discover", **{k: v for k, v in artifact.summary().items() if k != "centroids"})
+    if layout is not None:
+        artifact = layout
+    else:
+        discover_config = DiscoverConfig(num_iterations=args.vqvae_iterations, compile=args.compile_vqvae)
+        artifact = discover(states, discover_config, run_dir=run_dir / "discover", device=args.device, seed=args.seed,
+                            maze=maze, progress=not args.no_progress)
+        run_dir.mark_stage_done("discover", **{k: v for k, v in artifact.summary().items() if k != "centroids"})
     run_dir.update_metrics({"discover": artifact.summary()})
     times["discover"] = time.perf_counter() - tic
 

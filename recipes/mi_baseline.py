@@ -20,6 +20,7 @@ from torchrl.envs import TransformedEnv
 from edl_torchrl.envs import PointMazeEnv, get_maze, maze_names
 from edl_torchrl.eval import plot_curves, plot_skills, plot_states, save_figure
 from edl_torchrl.eval.rollouts import rollout_skills
+from edl_torchrl.optim import ADAM_FORMS
 from edl_torchrl.modules import GaussianSkillModel, SkillDiscriminator, make_beta_actor, make_value_critic
 from edl_torchrl.rewards import ForwardMIReward, ReverseMIReward
 from edl_torchrl.stages import LearnConfig, learn
@@ -47,6 +48,8 @@ def parse_args(argv=None, method: str | None = None, description: str | None = N
     parser.add_argument("--out", default=None, help="run directory (default runs/<method>_<maze>_s<seed>)")
     parser.add_argument("--skills", type=int, default=10)
     parser.add_argument("--logger", default="csv", choices=["csv", "tensorboard", "wandb", "mlflow", "none"])
+    parser.add_argument("--adam", default="original", choices=ADAM_FORMS,
+                        help="Adam's eps before bias correction (original, as the original code) or after it (torch)")
     parser.add_argument("--no-progress", action="store_true")
     budget = parser.add_argument_group("budget (defaults = the reference; smaller values for smoke tests)")
     budget.add_argument("--updates-per-epoch", type=int, default=50)
@@ -68,7 +71,7 @@ def main(argv=None, method: str | None = None, description: str | None = None) -
     k, maze = args.skills, get_maze(args.maze)
     normalize = "tree" in args.maze  # the reference turns input normalisation on only for the tree maze (§8.1)
     config = LearnConfig(epochs=args.epochs, updates_per_epoch=args.updates_per_epoch, num_envs=args.num_envs,
-                         eval_rollouts_per_skill=args.eval_rollouts, seed=args.seed, logger=args.logger,
+                         eval_rollouts_per_skill=args.eval_rollouts, seed=args.seed, logger=args.logger, adam=args.adam,
                          progress=not args.no_progress)
     run.save_config({**vars(args), "normalize_inputs": normalize, "learn": dataclasses.asdict(config)})
 

@@ -21,7 +21,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from edl import START_ROOMS, build_learner, build_parser  # noqa: E402
+from edl import build_learner, build_parser  # noqa: E402
 
 from edl_torchrl.envs import get_maze  # noqa: E402
 from edl_torchrl.stages.discover import DiscoverConfig, discover  # noqa: E402
@@ -45,7 +45,7 @@ def skill_stats(run_dir: Path, pairs: int = 100, seed: int = 0) -> list[dict]:
                         run_dir=run_dir / "discover", device=args.device, seed=args.seed, maze=maze, progress=False)
     _, _, actor, critic, source = build_learner(args, maze, artifact)
     LearnResult.load(run_dir / "policy", actor, critic, map_location=args.device)
-    inside = START_ROOMS.get(maze.name)
+    inside = maze.in_start_room if maze.start_room is not None else None
     centroids = artifact.centroids()
     rows = []
     torch.manual_seed(seed)

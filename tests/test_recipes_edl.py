@@ -147,3 +147,21 @@ def test_sr_flags_select_the_anti_goal_form_and_the_training_starts():
                                  maze, artifact)
     with pytest.raises(ValueError, match=r"in \[0, 1\]"):
         edl_recipe.mixed_start_sampler(maze, 1.5)
+
+
+def test_fixed_centroids_skip_discover_and_track_skills_per_epoch(tmp_path):
+    anchor = Path(__file__).resolve().parents[1] / "docs" / "anchors" / "original_bottleneck_run1_centroids.json"
+    out = tmp_path / "fixed"
+    final = edl_bottleneck.main([*TINY, "--centroids", str(anchor), "--adam", "torch", "--out", str(out)])
+    assert not (out / "discover").exists() and not (out / "explore").exists()
+    config = json.loads((out / "config.json").read_text())
+    assert config["fixed_centroids"]["codebook_seed"] == 0 and config["learn"]["adam"] == "torch"
+    per_epoch = _metrics(out)["per_epoch"]
+    for key in ("skill_outside_share", "skill_goal_success", "skill_final_spread", "skill_mean_final_outside"):
+        assert len(per_epoch[key]) == 2 and all(len(row) == 10 for row in per_epoch[key]), key
+    assert all(0 <= x <= 1 for row in per_epoch["skill_outside_share"] for x in row)
+    assert per_epoch["skills_outside_by_mean"][-1] == sum(per_epoch["skill_mean_final_outside"][-1])
+    assert (out / "skills_by_epoch.png").exists()
+    assert final["num_skills"] == 10 and len(final["mean_final_outside"]) == 10
+    with pytest.raises(ValueError, match="needs a VQ-VAE"):
+        edl_recipe.main([*TINY, "--reward", "posterior", "--centroids", str(anchor), "--out", str(tmp_path / "p")])

@@ -53,6 +53,9 @@ class Maze:
             cell farthest (in moves) from the first start cell.
         name: a label.
         device: where the tensors live.
+        start_room: optional (xmin, xmax, ymin, ymax) of the room the start cell lies in, for mazes
+            whose start region is a room with a door (the bottleneck maze's 5 x 5 block); evaluation
+            counts skills that leave it (:meth:`in_start_room`).
         corner_rule: how ``move`` finds the cell the agent is in just before crossing a boundary.
             ``"exact"`` (default): the crossing order decides (the other axis' cell has changed
             iff it crossed earlier; ties count as the y crossing first), so walls are never
@@ -89,6 +92,7 @@ class Maze:
         name: str = "custom",
         device: torch.device | str = "cpu",
         corner_rule: str = "exact",
+        start_room: Sequence[float] | None = None,
     ) -> None:
         if corner_rule not in CORNER_RULES:
             raise ValueError(f"corner_rule must be one of {CORNER_RULES}, got {corner_rule!r}")
@@ -122,6 +126,7 @@ class Maze:
                     raise ValueError(f"goal cell {cell} is not one of the maze's cells")
 
         self._cell_list, self._unit_walls = cell_list, unit_walls
+        self.start_room = _check_room(start_room, start_list[0]) if start_room is not None else None
         self.is_closed = all(_side_wall(c, side) in unit_walls for c in cell_list for side in range(4)
                              if _neighbour(c, side) not in cell_set)
         self._build_tables(cell_list, start_list, goal_list, unit_walls, torch.device(device))
@@ -190,6 +195,7 @@ class Maze:
         name: str = "custom",
         device: torch.device | str = "cpu",
         corner_rule: str = "exact",
+        start_room: Sequence[float] | None = None,
     ) -> Maze:
         """Build a maze from an ASCII map in the style of ``edl_reference.md`` §2.5.
 
@@ -248,6 +254,7 @@ class Maze:
             name=name,
             device=device,
             corner_rule=corner_rule,
+            start_room=start_room,
         )
 
     # ------------------------------------------------------------------ properties
@@ -511,6 +518,14 @@ class Maze:
         flat = (gx.clamp(0, self._grid_w - 1) * self._grid_h + gy.clamp(0, self._grid_h - 1)).long()
         return torch.where(inside, self._cell_lookup[flat], -1)
 
+    def in_start_room(self, states: torch.Tensor) -> torch.Tensor:
+        """Whether states [..., 2] lie inside ``start_room`` -> [...] bool (raises if the maze has none)."""
+        if self.start_room is None:
+            raise ValueError(f"maze {self.name!r} has no start room (Maze(start_room=...))")
+        xmin, xmax, ymin, ymax = self.start_room
+        x, y = states[..., 0], states[..., 1]
+        return (x > xmin) & (x < xmax) & (y > ymin) & (y < ymax)
+
     def wall_between(self, cell_a: torch.Tensor, side: torch.Tensor) -> torch.Tensor:
         """Whether cells [..., 2] (integer-valued) have a wall on ``side`` [...] (0 down, 1 left,
         2 right, 3 up). Vectorised wall lookup, e.g. for tests and analysis."""
@@ -541,6 +556,16 @@ class Maze:
 
 
 # ---------------------------------------------------------------------- helpers
+def _check_room(room, start_cell) -> tuple[float, float, float, float]:
+    try:
+        xmin, xmax, ymin, ymax = (float(v) for v in room)
+    except (TypeError, ValueError):
+        raise ValueError(f"start_room must be (xmin, xmax, ymin, ymax), got {room!r}") from None
+    if not (xmin < start_cell[0] < xmax and ymin < start_cell[1] < ymax):
+        raise ValueError(f"start_room {room!r} must contain the start cell {start_cell}")
+    return xmin, xmax, ymin, ymax
+
+
 def _check_count(n: int) -> int:
     if isinstance(n, bool) or not isinstance(n, int) or n < 0:
         raise ValueError(f"the number of samples must be a non-negative int, got {n!r}")
@@ -705,6 +730,9 @@ LAYOUTS: dict[str, tuple[str, tuple[int, int], str]] = {
     "tree": (_TREE, (0, 0), "square_tree"),
 }
 _ALIASES = {reference: short for short, (_, _, reference) in LAYOUTS.items()}
+#: (xmin, xmax, ymin, ymax) of the room around the start cell, for mazes that have one: the
+#: bottleneck's 5 x 5 block, left only through the door at x = 4.5, 0.5 < y < 1.5.
+START_ROOMS: dict[str, tuple[float, float, float, float]] = {"bottleneck": (-0.5, 4.5, -0.5, 4.5)}
 
 
 def maze_names() -> list[str]:
@@ -722,4 +750,5 @@ def get_maze(name: str, device: torch.device | str = "cpu", corner_rule: str = "
     if short not in LAYOUTS:
         raise ValueError(f"unknown maze {name!r}; known mazes: {', '.join(maze_names())}")
     text, start_xy, _ = LAYOUTS[short]
-    return Maze.from_ascii(text, start_xy=start_xy, name=short, device=device, corner_rule=corner_rule)
+    return Maze.from_ascii(text, start_xy=start_xy, name=short, device=device, corner_rule=corner_rule,
+                           start_room=START_ROOMS.get(short))

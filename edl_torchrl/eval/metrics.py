@@ -76,20 +76,33 @@ def final_state_spread(positions: Tensor) -> Tensor:
     return (final - centre).norm(dim=-1).mean(dim=1)
 
 
-def skills_outside(positions: Tensor, inside: Callable[[Tensor], Tensor], majority: float = 0.5) -> Tensor:
-    """Which skills end outside a region, ``[K]`` bool.
+def outside_share(positions: Tensor, inside: Callable[[Tensor], Tensor]) -> Tensor:
+    """Per skill, the fraction of its R rollouts whose final state lies outside a region, ``[K]``.
 
     Args:
         positions: ``[K, R, T+1, 2]`` trajectories.
-        inside: maps states ``[N, 2]`` to ``[N]`` bool, True inside the region (e.g. the start room).
-        majority: a skill "ends outside" when more than this fraction of its R final states is outside.
+        inside: maps states ``[N, 2]`` to ``[N]`` bool, True inside the region (e.g. ``Maze.in_start_room``).
     """
     if positions.ndim != 4 or positions.shape[-1] != 2:
         raise ValueError(f"positions must have shape [K, R, T+1, 2], got {tuple(positions.shape)}")
     num_skills, num_rollouts = positions.shape[:2]
     final = positions[:, :, -1, :].reshape(-1, 2)
     outside = ~inside(final).reshape(num_skills, num_rollouts).bool()
-    return outside.float().mean(dim=1) > majority
+    return outside.float().mean(dim=1)
+
+
+def skills_outside(positions: Tensor, inside: Callable[[Tensor], Tensor], majority: float = 0.5) -> Tensor:
+    """Which skills end outside a region on most rollouts, ``[K]`` bool: more than ``majority`` of
+    their final states lie outside (see :func:`outside_share`)."""
+    return outside_share(positions, inside) > majority
+
+
+def mean_final_outside(positions: Tensor, inside: Callable[[Tensor], Tensor]) -> Tensor:
+    """Which skills' *mean* final state lies outside a region, ``[K]`` bool (how the original code's
+    measured anchors count a skill as having left the start room)."""
+    if positions.ndim != 4 or positions.shape[-1] != 2:
+        raise ValueError(f"positions must have shape [K, R, T+1, 2], got {tuple(positions.shape)}")
+    return ~inside(positions[:, :, -1, :].mean(dim=1)).bool()
 
 
 def goal_success(positions: Tensor, goals: Tensor, radius: float) -> Tensor:

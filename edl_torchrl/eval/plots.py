@@ -22,6 +22,7 @@ from matplotlib.axes import Axes
 from matplotlib.collections import LineCollection
 from matplotlib.colors import to_rgba_array
 from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
 from torch import Tensor
 
 __all__ = [
@@ -32,6 +33,7 @@ __all__ = [
     "plot_states",
     "plot_reward_landscapes",
     "plot_curves",
+    "plot_skill_epochs",
     "plot_centroids",
     "plot_partition",
     "save_figure",
@@ -301,6 +303,46 @@ def plot_curves(
         ax.set_xlabel(x_key or "epoch", fontsize=8)
         ax.tick_params(labelsize=7)
         ax.grid(alpha=0.3)
+    return fig
+
+
+def plot_skill_epochs(
+    panels: Mapping[str, Sequence[Sequence[float] | None]],
+    *,
+    skill_ids: Sequence[int] | None = None,
+    vmin: float = 0.0,
+    vmax: float = 1.0,
+    cmap: str = "viridis",
+    panel_size: tuple[float, float] = (4.2, 2.6),
+) -> Figure:
+    """Skills x epochs heat maps, one panel per name: ``panels[name][epoch][k]`` (e.g. the per-epoch
+    lists ``metrics.json["per_epoch"]["skill_outside_share"]``); ``None`` epochs are blank columns.
+
+    Shows at a glance which skills learn, when, and whether they forget. ``skill_ids`` labels the rows
+    (default 0..K-1).
+    """
+    if not panels:
+        raise ValueError("no panels to plot")
+    fig = Figure(figsize=(panel_size[0] * len(panels), panel_size[1]), layout="constrained")
+    axes = fig.subplots(1, len(panels), squeeze=False)[0]
+    for ax, (name, rows) in zip(axes, panels.items()):
+        width = max((len(r) for r in rows if r is not None), default=0)
+        if width == 0:
+            raise ValueError(f"panel {name!r} has no per-skill values")
+        grid = np.full((width, len(rows)), np.nan)
+        for epoch, row in enumerate(rows):
+            if row is not None:
+                grid[: len(row), epoch] = np.asarray(row, dtype=float)
+        image = ax.imshow(grid, aspect="auto", origin="lower", vmin=vmin, vmax=vmax, cmap=cmap, interpolation="nearest",
+                          extent=(0.5, len(rows) + 0.5, -0.5, width - 0.5))
+        labels = list(skill_ids) if skill_ids is not None else list(range(width))
+        ax.set_yticks(range(width), [str(k) for k in labels[:width]], fontsize=7)
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.set_xlabel("epoch", fontsize=8)
+        ax.set_ylabel("skill", fontsize=8)
+        ax.set_title(name, fontsize=9)
+        ax.tick_params(labelsize=7)
+        fig.colorbar(image, ax=ax, shrink=0.9)
     return fig
 
 

@@ -32,7 +32,8 @@ from torch import Tensor
 from torchrl.envs import Compose, EnvBase, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from .metrics import cell_coverage, final_state_spread, goal_success, mutual_information_estimate, skills_outside
+from .metrics import (cell_coverage, final_state_spread, goal_success, mean_final_outside, mutual_information_estimate,
+                      outside_share)
 
 __all__ = ["SkillRollouts", "rollout_skills", "EXPLORATION_TYPES"]
 
@@ -118,9 +119,11 @@ class SkillRollouts:
 
         Args:
             maze: adds ``cell_coverage``.
-            inside: ``states [N, 2] -> [N] bool`` of a region (e.g. the start room); adds
-                ``skills_outside`` (the number of skills with more than half of their final states outside,
-                see :func:`~edl_torchrl.eval.metrics.skills_outside`) and ``skills_outside_mask``.
+            inside: ``states [N, 2] -> [N] bool`` of a region (e.g. ``Maze.in_start_room``); adds, per
+                skill, ``outside_share`` (fraction of rollouts ending outside) and ``mean_final_outside``
+                (its mean final state lies outside, as the original's measured anchors count it), and the
+                counts ``skills_outside`` (skills with more than half of their rollouts ending outside;
+                ``skills_outside_mask``) and ``skills_outside_by_mean``.
             goals: ``[K, 2]`` each skill's goal (EDL: its centroid); adds ``goal_success`` (per skill, the
                 fraction of rollouts ending within ``success_radius`` of it, see
                 :func:`~edl_torchrl.eval.metrics.goal_success`) and ``skills_reaching_goal`` (how many
@@ -141,10 +144,15 @@ class SkillRollouts:
         if self.returns is not None:
             summary["mean_return"] = float(self.returns.mean())
             summary["return_per_skill"] = self.returns.mean(dim=1).tolist()
+        summary["mean_final_state"] = self.final_states.mean(dim=1).tolist()
         if inside is not None:
-            outside = skills_outside(self.positions, inside)
-            summary["skills_outside"] = int(outside.sum())
-            summary["skills_outside_mask"] = outside.tolist()
+            share = outside_share(self.positions, inside)
+            by_mean = mean_final_outside(self.positions, inside)
+            summary["skills_outside"] = int((share > 0.5).sum())
+            summary["skills_outside_mask"] = (share > 0.5).tolist()
+            summary["outside_share"] = share.tolist()
+            summary["mean_final_outside"] = by_mean.tolist()
+            summary["skills_outside_by_mean"] = int(by_mean.sum())
         if goals is not None:
             success = goal_success(self.positions, goals, success_radius)
             summary["goal_success"] = success.tolist()

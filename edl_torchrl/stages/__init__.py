@@ -1,5 +1,5 @@
 """Stages: plain functions taking components and a dataclass config, returning an artifact with save/load."""
-from edl_torchrl.stages.discover import DiscoverArtifact, DiscoverConfig, as_states, discover
+from edl_torchrl.stages.discover import DiscoverArtifact, DiscoverConfig, FixedCentroids, as_states, discover
 from edl_torchrl.stages.explore import (
     SMMArtifact,
     SMMConfig,
@@ -32,6 +32,7 @@ __all__ = [
     "sample_task_goals",
     "DiscoverArtifact",
     "DiscoverConfig",
+    "FixedCentroids",
     "as_states",
     "discover",
     "SMMArtifact",

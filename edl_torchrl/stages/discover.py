@@ -35,7 +35,7 @@ from edl_torchrl.modules.vqvae import VQVAE
 from edl_torchrl.objectives.vqvae import VQVAELoss
 from edl_torchrl.optim import make_adam
 
-__all__ = ["DiscoverConfig", "DiscoverArtifact", "discover", "as_states"]
+__all__ = ["DiscoverConfig", "DiscoverArtifact", "FixedCentroids", "discover", "as_states"]
 
 ARTIFACT_NAME = "vqvae.pt"
 CHECKPOINT_NAME = "discover_checkpoint.pt"
@@ -123,22 +123,21 @@ class DiscoverArtifact:
         """Codebook vectors e_k [K, D] (detached copy): the skill vectors the policy is conditioned on."""
         return self.vqvae.codebook.detach().clone()
 
+    @property
+    def code_size(self) -> int:
+        return self.vqvae.code_size
+
+    @property
+    def reward_model(self) -> VQVAE:
+        """What the EDL rewards read: the VQ-VAE (its centroids; its encoder for the posterior reward)."""
+        return self.vqvae
+
     def skill_probs(self, only_used: bool = True) -> Tensor:
-        """Prior p(z) over codes: uniform over the codes in use (``only_used``) or over all K codes."""
-        mask = torch.ones(self.num_codes)
-        if only_used and self.used_codes:
-            mask = torch.tensor([float(n > 0) for n in self.code_usage])
-        return (mask / mask.sum()).to(self.vqvae.codebook.device)
+        return _skill_probs(self.code_usage, only_used).to(self.vqvae.codebook.device)
 
     def skill_prior(self, seed: int | None = None, only_used: bool = True, device: torch.device | str | None = None):
         """``SkillPrior(K, embedding=codebook, probs=codes in use)``: EDL's skill transform for Learn."""
-        from edl_torchrl.transforms import SkillPrior
-
-        device = device if device is not None else self.vqvae.codebook.device
-        return SkillPrior(
-            self.num_codes, probs=self.skill_probs(only_used).cpu(), embedding=self.codebook().cpu(),
-            seed=seed, device=device,
-        )
+        return _skill_prior(self, seed, only_used, device if device is not None else self.vqvae.codebook.device)
 
     def summary(self) -> dict[str, Any]:
         """JSON-friendly summary (final loss, usage, dead codes, centroids, time)."""
@@ -197,6 +196,139 @@ class DiscoverArtifact:
             seed=payload["seed"],
             extras=payload.get("extras", {}),
         )
+
+
+def _skill_probs(code_usage: list[int], only_used: bool) -> Tensor:
+    """Prior p(z) over codes: uniform over the codes in use (``only_used``) or over all K codes."""
+    mask = torch.ones(len(code_usage))
+    if only_used and any(code_usage):
+        mask = torch.tensor([float(n > 0) for n in code_usage])
+    return mask / mask.sum()
+
+
+def _skill_prior(layout, seed, only_used, device):
+    from edl_torchrl.transforms import SkillPrior
+
+    return SkillPrior(layout.num_codes, probs=layout.skill_probs(only_used).cpu(), embedding=layout.codebook().cpu(),
+                      seed=seed, device=device if device is not None else "cpu")
+
+
+#: Per-entry standard deviation of the random skill vectors of :class:`FixedCentroids`: about the spread
+#: of the codebooks the Discover stage learns on the paper's mazes (entries of std ~0.7).
+RANDOM_CODE_STD = 0.7
+
+
+@dataclass
+class FixedCentroids:
+    """A skill layout given instead of fitted: goals c_k (and optionally the skill vectors e_k).
+
+    Stands in for a :class:`DiscoverArtifact` in the Learn stage (same ``centroids()``, ``codebook()``,
+    ``skill_prior()``, ``used_codes``, ``summary()``), so a study can hold the layout fixed across seeds,
+    e.g. on the centroids of another implementation's VQ-VAE. Without a codebook each skill's vector is
+    a fixed random code (``codebook_seed``, entries N(0, RANDOM_CODE_STD^2)); no VQ-VAE exists, so the
+    posterior reward is not available. Build it with :meth:`from_json`.
+    """
+
+    goals: Tensor
+    skill_vectors: Tensor
+    source: str = "user"
+    codebook_seed: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.goals.ndim != 2 or self.goals.shape[0] < 2:
+            raise ValueError(f"centroids must be [K >= 2, state_dim], got {tuple(self.goals.shape)}")
+        if self.skill_vectors.ndim != 2 or self.skill_vectors.shape[0] != self.goals.shape[0]:
+            raise ValueError(f"the codebook must have one row per centroid ({self.goals.shape[0]}), got "
+                             f"{tuple(self.skill_vectors.shape)}")
+
+    @classmethod
+    def from_json(cls, path: str | os.PathLike, *, code_size: int = 16, codebook_seed: int = 0,
+                  maze=None) -> "FixedCentroids":
+        """Read ``{"centroids": [[x, y], ...], "codebook": [[...], ...]}`` (codebook optional) and check
+        it: at least 2 finite goals, each inside the maze's free cells when ``maze`` is given."""
+        import json
+
+        path = Path(path)
+        try:
+            data = json.loads(path.read_text())
+        except FileNotFoundError:
+            raise FileNotFoundError(f"no centroids file at {path}") from None
+        except (json.JSONDecodeError, UnicodeDecodeError) as err:
+            raise ValueError(f"{path} is not valid JSON ({err}); expected {{\"centroids\": [[x, y], ...]}}") from None
+        if not isinstance(data, dict) or "centroids" not in data:
+            raise ValueError(f"{path} must hold a JSON object with a \"centroids\" list of [x, y] pairs")
+        goals = _as_table(data["centroids"], path, "centroids", width=2)
+        if maze is not None:
+            outside = (maze.cell_index(goals) < 0).nonzero().flatten().tolist()
+            if outside:
+                raise ValueError(f"{path}: centroids {outside} lie outside the free cells of maze {maze.name!r}")
+        if data.get("codebook") is not None:
+            vectors, seed = _as_table(data["codebook"], path, "codebook", min_rows=1), None
+            if vectors.shape[0] != goals.shape[0]:
+                raise ValueError(f"{path}: the codebook must have one row per centroid ({goals.shape[0]}), "
+                                 f"got {vectors.shape[0]}")
+        else:
+            generator = torch.Generator().manual_seed(int(codebook_seed))
+            vectors = torch.randn(goals.shape[0], int(code_size), generator=generator) * RANDOM_CODE_STD
+            seed = int(codebook_seed)
+        return cls(goals=goals, skill_vectors=vectors, source=str(path), codebook_seed=seed)
+
+    @property
+    def num_codes(self) -> int:
+        return self.goals.shape[0]
+
+    @property
+    def code_size(self) -> int:
+        return self.skill_vectors.shape[1]
+
+    @property
+    def code_usage(self) -> list[int]:
+        return [1] * self.num_codes
+
+    @property
+    def used_codes(self) -> list[int]:
+        return list(range(self.num_codes))
+
+    @property
+    def dead_codes(self) -> list[int]:
+        return []
+
+    @property
+    def reward_model(self) -> Tensor:
+        """What the EDL goal rewards read: the centroid table."""
+        return self.goals
+
+    def centroids(self) -> Tensor:
+        return self.goals.clone()
+
+    def codebook(self) -> Tensor:
+        return self.skill_vectors.clone()
+
+    def skill_probs(self, only_used: bool = True) -> Tensor:
+        return _skill_probs(self.code_usage, only_used)
+
+    def skill_prior(self, seed: int | None = None, only_used: bool = True, device: torch.device | str | None = None):
+        """``SkillPrior(K, embedding=skill vectors)``, uniform over the K goals."""
+        return _skill_prior(self, seed, only_used, device)
+
+    def summary(self) -> dict[str, Any]:
+        return {"source": self.source, "centroids": self.goals.tolist(), "code_size": self.code_size,
+                "codebook": "from the file" if self.codebook_seed is None else
+                f"random N(0, {RANDOM_CODE_STD}^2) entries, seed {self.codebook_seed}",
+                "codebook_seed": self.codebook_seed, "dead_codes": []}
+
+
+def _as_table(rows: Any, path: Path, what: str, width: int | None = None, min_rows: int = 2) -> Tensor:
+    try:
+        table = torch.tensor(rows, dtype=torch.float32)
+    except (TypeError, ValueError):
+        raise ValueError(f"{path}: \"{what}\" must be a list of equal-length number lists") from None
+    if table.ndim != 2 or (width is not None and table.shape[1] != width) or table.shape[0] < min_rows:
+        shape = f"[K >= {min_rows}, {width if width else 'D'}]"
+        raise ValueError(f"{path}: \"{what}\" must have shape {shape}, got {tuple(table.shape)}")
+    if not torch.isfinite(table).all():
+        raise ValueError(f"{path}: \"{what}\" holds NaN or inf")
+    return table
 
 
 def as_states(source: Any, state_dim: int | None = None) -> Tensor:

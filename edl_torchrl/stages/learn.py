@@ -340,7 +340,10 @@ class SkillEvaluator:
     """Default per-epoch evaluation: ``rollout_skills`` (R stochastic rollouts per skill) and its metrics.
 
     Returns ``eval_return`` (mean intrinsic episode return, with the reward model as it is now),
-    ``cell_coverage`` (fraction of maze cells entered), ``final_spread`` (mean per-skill final-state spread).
+    ``cell_coverage`` (fraction of maze cells entered), ``final_spread`` (mean per-skill final-state spread),
+    per skill ``skill_final_spread`` and ``skill_mean_final``, and where the maze has a start room
+    ``skills_outside`` / ``skills_outside_by_mean`` with the per-skill ``skill_outside_share`` and
+    ``skill_mean_final_outside`` (see :meth:`~edl_torchrl.eval.SkillRollouts.to_dict`).
     """
 
     def __init__(self, env: EnvBase, reward: nn.Module | None, *, rollouts_per_skill: int = 20,
@@ -350,7 +353,6 @@ class SkillEvaluator:
         self.last_rollouts = None
 
     def __call__(self, actor: nn.Module, epoch: int) -> dict[str, float]:
-        from edl_torchrl.eval import cell_coverage
         from edl_torchrl.eval.rollouts import rollout_skills
 
         rollouts = rollout_skills(
@@ -359,10 +361,16 @@ class SkillEvaluator:
             keep_data=False,
         )
         self.last_rollouts = rollouts
-        metrics = {"final_spread": float(rollouts.final_spread().mean())}
         maze = getattr(_base_env(self.env), "maze", None)
+        inside = maze.in_start_room if getattr(maze, "start_room", None) is not None else None
+        summary = rollouts.to_dict(maze, inside=inside)
+        metrics = {"final_spread": summary["mean_final_spread"], "skill_final_spread": summary["final_spread"],
+                   "skill_mean_final": summary["mean_final_state"]}
         if maze is not None:
-            metrics["cell_coverage"] = float(cell_coverage(rollouts.positions, maze))
+            metrics["cell_coverage"] = summary["cell_coverage"]
+        if inside is not None:
+            metrics.update(skills_outside=summary["skills_outside"], skills_outside_by_mean=summary["skills_outside_by_mean"],
+                           skill_outside_share=summary["outside_share"], skill_mean_final_outside=summary["mean_final_outside"])
         if rollouts.returns is not None:
             metrics["eval_return"] = float(rollouts.returns.mean())
         return metrics

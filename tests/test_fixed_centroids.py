@@ -1,0 +1,53 @@
+"""FixedCentroids: a user-given skill layout in place of a VQ-VAE fit (recipes/edl.py --centroids)."""
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from edl_torchrl.envs import get_maze
+from edl_torchrl.stages import FixedCentroids
+from edl_torchrl.stages.discover import RANDOM_CODE_STD
+
+ANCHOR = Path(__file__).resolve().parents[1] / "docs" / "anchors" / "original_bottleneck_run1_centroids.json"
+
+
+def test_anchor_file_loads_with_seeded_random_codes():
+    maze = get_maze("bottleneck")
+    a = FixedCentroids.from_json(ANCHOR, maze=maze)
+    b = FixedCentroids.from_json(ANCHOR, maze=maze)
+    c = FixedCentroids.from_json(ANCHOR, codebook_seed=1)
+    assert a.num_codes == 10 and a.code_size == 16 and a.used_codes == list(range(10)) and a.dead_codes == []
+    assert a.centroids()[5].tolist() == pytest.approx([1.13, 7.97])
+    assert torch.equal(a.codebook(), b.codebook()) and not torch.equal(a.codebook(), c.codebook())
+    assert 0.5 * RANDOM_CODE_STD < a.codebook().std().item() < 1.5 * RANDOM_CODE_STD
+    prior = a.skill_prior(seed=0)
+    assert prior.num_skills == 10 and torch.equal(prior.embedding, a.codebook())
+    summary = a.summary()
+    assert summary["codebook_seed"] == 0 and "random" in summary["codebook"] and len(summary["centroids"]) == 10
+
+
+def test_codebook_from_file(tmp_path):
+    path = tmp_path / "layout.json"
+    path.write_text(json.dumps({"centroids": [[0, 0], [1, 1], [2, 2]], "codebook": [[1, 0], [0, 1], [1, 1]]}))
+    layout = FixedCentroids.from_json(path)
+    assert layout.code_size == 2 and layout.codebook()[2].tolist() == [1.0, 1.0] and layout.codebook_seed is None
+
+
+@pytest.mark.parametrize("content, message", [
+    (None, "no centroids file"),
+    ("{not json", "not valid JSON"),
+    ('{"goals": []}', "must hold a JSON object"),
+    ('{"centroids": [[1, 2, 3], [4, 5, 6]]}', r"shape \[K >= 2, 2\]"),
+    ('{"centroids": [[1, 2]]}', r"shape \[K >= 2, 2\]"),
+    ('{"centroids": [[1, 2], [1, "a"]]}', "number lists"),
+    ('{"centroids": [[1, 1], [12, 1]]}', r"centroids \[1\] lie outside"),
+    ('{"centroids": [[1, 1], [2, 2]], "codebook": [[1, 0]]}', "one row per centroid"),
+])
+def test_bad_files_are_refused_with_the_file_named(tmp_path, content, message):
+    path = tmp_path / "bad.json"
+    if content is not None:
+        path.write_text(content)
+    with pytest.raises((ValueError, FileNotFoundError), match=message) as err:
+        FixedCentroids.from_json(path, maze=get_maze("bottleneck"))
+    assert "bad.json" in str(err.value)
