@@ -18,7 +18,6 @@ Stages (each an artifact in ``--out``, so a re-run resumes from the last finishe
 """
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import sys
 import time
@@ -37,60 +36,17 @@ from edl_torchrl.eval import (
     save_figure,
 )
 from edl_torchrl.modules import make_beta_actor, make_value_critic
-from edl_torchrl.objectives.sibling_rivalry import SR_EPSILON, SR_HIDDEN_SIZES, SiblingRivalry
-from edl_torchrl.rewards.edl import REWARD_NAMES, SUCCESS_RADIUS, make_edl_reward
-from edl_torchrl.optim import ADAM_FORMS
+from edl_torchrl.objectives.sibling_rivalry import SR_HIDDEN_SIZES, SiblingRivalry
+from edl_torchrl.rewards.edl import SUCCESS_RADIUS, make_edl_reward
+from edl_torchrl.cli import edl_parser
 from edl_torchrl.stages.discover import DiscoverConfig, FixedCentroids, discover
 from edl_torchrl.stages.explore import explore_oracle, load_states, save_states
 from edl_torchrl.stages.learn import LearnConfig, learn
 from edl_torchrl.utils import RunDir
 
-EXPLORERS = ("oracle", "smm")
-
-
-def build_parser(description: str = __doc__, **defaults) -> argparse.ArgumentParser:
-    """The recipe's flags; ``defaults`` overrides (the bottleneck recipe pins maze / reward / explore)."""
-    p = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--maze", default="square", help="maze name (edl_torchrl.envs.maze_names())")
-    p.add_argument("--reward", default="sr", choices=REWARD_NAMES, help="EDL reward (sr = EDL + Sibling Rivalry)")
-    p.add_argument("--explore", default="oracle", choices=EXPLORERS)
-    p.add_argument("--smm-buffer", default=None, help="SMM run directory or states memmap (explore=smm)")
-    p.add_argument("--smm-epoch", type=int, default=None, help="which saved SMM buffer (default: its config's)")
-    p.add_argument("--centroids", default=None,
-                   help="JSON {\"centroids\": [[x, y], ...], \"codebook\": [[...], ...]} (codebook optional): skip "
-                        "Explore and Discover and use these skill goals (without a codebook each skill's input is "
-                        "a fixed random code, --codebook-seed)")
-    p.add_argument("--codebook-seed", type=int, default=0, help="seed of the random codes for --centroids")
-    p.add_argument("--adam", default="original", choices=ADAM_FORMS,
-                   help="Adam's eps before bias correction (original, as the original code) or after it (torch)")
-    p.add_argument("--epochs", type=int, default=50, help="Learn epochs (paper budget: 50)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--out", default=None,
-                   help="run directory (default runs/edl_<reward>_<maze>_s<seed>; "
-                        "edl_bottleneck.py: runs/edl_bottleneck_s<seed>)")
-    budget = p.add_argument_group("budget overrides (defaults = the reference; lower them for quick runs / tests)")
-    budget.add_argument("--num-samples", type=int, default=4096, help="oracle states for the VQ-VAE")
-    budget.add_argument("--vqvae-iterations", type=int, default=50_000)
-    budget.add_argument("--compile-vqvae", action="store_true", help="torch.compile the VQ-VAE step (~20%% faster)")
-    budget.add_argument("--updates-per-epoch", type=int, default=50)
-    budget.add_argument("--num-pairs", type=int, default=50, help="episodes (SR: sibling pairs) per PPO batch")
-    budget.add_argument("--eval-rollouts", type=int, default=20, help="rollouts per skill in evaluations")
-    budget.add_argument("--hidden-layers", type=int, default=None,
-                        help="hidden layers of policy/value (default: 3 for sr as the reference runs it, else 2)")
-    budget.add_argument("--sr-epsilon", type=float, default=SR_EPSILON)
-    budget.add_argument("--skill-prior", default="used", choices=("used", "all"),
-                        help="sample the codes in use (default; dead codes never train) or all K (the reference)")
-    budget.add_argument("--anti-goal", default="rectified", choices=("rectified", "signed"),
-                        help="sr's terminal term min(0, d(s,ag) - d(s,g)) (the reference) or unclipped (ablation)")
-    budget.add_argument("--oracle-starts", type=float, default=0.0,
-                        help="sr: share of training sibling pairs starting at an oracle state instead of the start "
-                             "cell (0 = the reference; evaluation always starts in the start cell)")
-    budget.add_argument("--advantage-norm", default="batch", choices=("batch", "skill"),
-                        help="normalise advantages over the batch (the reference) or per skill (ablation)")
-    budget.add_argument("--no-progress", action="store_true")
-    p.set_defaults(**defaults)
-    return p
+def build_parser(description: str = __doc__, **defaults):
+    """The recipe's flags (``edl_torchrl.cli.edl_parser``); ``defaults`` overrides them."""
+    return edl_parser(description, **defaults)
 
 
 def explore_states(args, maze, run: RunDir):
@@ -124,8 +80,6 @@ def build_learner(args, maze, artifact):
     actor = make_beta_actor(2, code_size, hidden, device=args.device)
     critic_keys = ("observation", "skill", "antigoal") if sr else ("observation", "skill")
     critic = make_value_critic(2 + code_size + (2 if sr else 0), hidden, in_keys=critic_keys, device=args.device)
-    if args.oracle_starts and not sr:
-        raise ValueError("--oracle-starts applies to sibling pairs: use it with --reward sr")
     starts = mixed_start_sampler(maze, args.oracle_starts) if args.oracle_starts else None
     source = SiblingRivalry(env, reward, epsilon=args.sr_epsilon, start_sampler=starts, seed=args.seed) if sr else None
     return env, reward, actor, critic, source
@@ -245,8 +199,6 @@ def run(args) -> dict:
 
     layout = None
     if args.centroids is not None:  # a fixed layout replaces Explore and Discover
-        if args.reward == "posterior":
-            raise ValueError("--reward posterior needs a VQ-VAE; --centroids gives goals only")
         layout = FixedCentroids.from_json(args.centroids, codebook_seed=args.codebook_seed, maze=maze)
         run_dir.save_config({**run_dir.read_config(), "fixed_centroids": layout.summary()})
 

@@ -17,10 +17,10 @@ import dataclasses
 import torch
 from torchrl.envs import TransformedEnv
 
-from edl_torchrl.envs import PointMazeEnv, get_maze, maze_names
+from edl_torchrl.envs import PointMazeEnv, get_maze
 from edl_torchrl.eval import plot_curves, plot_skills, plot_states, save_figure
 from edl_torchrl.eval.rollouts import rollout_skills
-from edl_torchrl.optim import ADAM_FORMS
+from edl_torchrl.cli import mi_parser
 from edl_torchrl.modules import GaussianSkillModel, SkillDiscriminator, make_beta_actor, make_value_critic
 from edl_torchrl.rewards import ForwardMIReward, ReverseMIReward
 from edl_torchrl.stages import LearnConfig, learn
@@ -38,28 +38,7 @@ def make_reward(method: str, k: int, normalize: bool, device: str):
 
 
 def parse_args(argv=None, method: str | None = None, description: str | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=description or __doc__.splitlines()[0])
-    if method is None:
-        parser.add_argument("--method", choices=["reverse_mi", "forward_mi"], required=True)
-    parser.add_argument("--maze", default="bottleneck", choices=maze_names())
-    parser.add_argument("--epochs", type=int, default=50, help="training epochs (paper budget: 50)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--device", default="cpu")
-    parser.add_argument("--out", default=None, help="run directory (default runs/<method>_<maze>_s<seed>)")
-    parser.add_argument("--skills", type=int, default=10)
-    parser.add_argument("--logger", default="csv", choices=["csv", "tensorboard", "wandb", "mlflow", "none"])
-    parser.add_argument("--adam", default="original", choices=ADAM_FORMS,
-                        help="Adam's eps before bias correction (original, as the original code) or after it (torch)")
-    parser.add_argument("--no-progress", action="store_true")
-    budget = parser.add_argument_group("budget (defaults = the reference; smaller values for smoke tests)")
-    budget.add_argument("--updates-per-epoch", type=int, default=50)
-    budget.add_argument("--num-envs", type=int, default=50, help="episodes per PPO batch")
-    budget.add_argument("--eval-rollouts", type=int, default=20, help="rollouts per skill in evaluations/plots")
-    args = parser.parse_args(argv)
-    args.method = method or args.method
-    if args.epochs < 1 or args.skills < 2:
-        parser.error("--epochs must be >= 1 and --skills >= 2")
-    return args
+    return mi_parser(method, description or __doc__.splitlines()[0]).parse_args(argv)
 
 
 def main(argv=None, method: str | None = None, description: str | None = None) -> dict:
@@ -93,7 +72,9 @@ def main(argv=None, method: str | None = None, description: str | None = None) -
     start = [0.0, -0.5] if args.maze in ("square", "square_a") else "center"
     rollouts = rollout_skills(actor, env, rollouts_per_skill=args.eval_rollouts, start_state=start, reward=reward,
                               seed=args.seed)
-    final = rollouts.to_dict(maze, mutual_information=True)
+    inside = maze.in_start_room if maze.start_room is not None else None
+    final = rollouts.to_dict(maze, inside=inside, mutual_information=True)
+    final.pop("skills_outside_mask", None)
     final.update({model_metric: result.final.get(model_metric)}, env_steps=result.final.get("env_steps"),
                  wall_time=result.final.get("wall_time"))
     if method == "forward_mi":  # the method's "goal states" mu(z_i) (Appendix Fig. 7)

@@ -22,40 +22,15 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
 
-from edl_torchrl.envs import get_maze, maze_names  # noqa: E402
+from edl_torchrl.cli import smm_parser  # noqa: E402
+from edl_torchrl.envs import get_maze  # noqa: E402
 from edl_torchrl.eval import cell_coverage, plot_curves, plot_states, save_figure, skill_colors, state_entropy  # noqa: E402
 from edl_torchrl.stages.explore import SMMConfig, explore_random, explore_smm  # noqa: E402
 from edl_torchrl.utils import RunDir, make_logger, seed_everything  # noqa: E402
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--maze", default="square", choices=maze_names())
-    parser.add_argument("--epochs", type=int, default=50, help="epochs of 1000 env steps (paper budget: 50)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--device", default="cpu")
-    parser.add_argument("--out", default=None, help="run directory (default runs/smm_<maze>_s<seed>)")
-    parser.add_argument("--logger", default="csv", choices=["csv", "tensorboard", "wandb", "mlflow", "none"])
-    parser.add_argument("--no-progress", action="store_true")
-    options = parser.add_argument_group("options (defaults: SMMConfig.for_maze; the reference's choice per flag)")
-    options.add_argument("--num-envs", type=int, default=None,
-                         help="envs stepped together, one update per env step on average (10; reference 1)")
-    options.add_argument("--steps-per-epoch", type=int, default=None, help="env steps per epoch (1000)")
-    options.add_argument("--warmup-steps", type=int, default=None, help="transitions before updates (1000)")
-    options.add_argument("--reward-mode", choices=["recompute", "frozen"], default=None,
-                         help="recompute rewards at sample time (default) or freeze them at collection (reference)")
-    options.add_argument("--shared-policy", action="store_true",
-                         help="one policy net conditioned on the skill (reference code) instead of K stacked nets")
-    options.add_argument("--paper-networks", action="store_true", help="2 hidden layers (Table 4) instead of 3")
-    options.add_argument("--sac-loss", choices=["fused", "torchrl"], default=None)
-    options.add_argument("--actor-q", choices=["min", "first"], default=None,
-                         help="actor loss on min(Q1, Q2) (TorchRL's SAC v2, default) or Q1 only (the reference)")
-    options.add_argument("--value-network", action="store_true",
-                         help="SAC v1 with a V(s, z) network and its target, as the reference (needs --sac-loss torchrl)")
-    args = parser.parse_args(argv)
-    if args.epochs < 1:
-        parser.error("--epochs must be >= 1")
-    return args
+    return smm_parser(__doc__.splitlines()[0]).parse_args(argv)
 
 
 def make_config(args: argparse.Namespace) -> SMMConfig:
@@ -63,7 +38,7 @@ def make_config(args: argparse.Namespace) -> SMMConfig:
     for flag, field in (("num_envs", "num_envs"), ("steps_per_epoch", "steps_per_epoch"),
                         ("warmup_steps", "warmup_steps"),
                         ("reward_mode", "reward_mode"), ("sac_loss", "sac_loss"),
-                        ("actor_q", "actor_q")):
+                        ("actor_q", "actor_q"), ("adam", "adam")):
         if getattr(args, flag) is not None:
             overrides[field] = getattr(args, flag)
     if args.shared_policy:

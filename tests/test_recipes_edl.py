@@ -142,9 +142,8 @@ def test_sr_flags_select_the_anti_goal_form_and_the_training_starts():
     starts = edl_recipe.build_learner(args, maze, artifact)[4].start_sampler(4000, torch.Generator().manual_seed(0))
     in_start_cell = (starts.abs() <= 0.5).all(dim=-1).float().mean().item()
     assert 0.5 < in_start_cell < 0.6  # 50 % by choice + the oracle's 1/17 chance of the start cell
-    with pytest.raises(ValueError, match="use it with --reward sr"):
-        edl_recipe.build_learner(edl_recipe.build_parser().parse_args(["--reward", "dense", "--oracle-starts", "0.5"]),
-                                 maze, artifact)
+    with pytest.raises(SystemExit):
+        edl_recipe.build_parser().parse_args(["--reward", "dense", "--oracle-starts", "0.5"])
     with pytest.raises(ValueError, match=r"in \[0, 1\]"):
         edl_recipe.mixed_start_sampler(maze, 1.5)
 
@@ -163,5 +162,5 @@ def test_fixed_centroids_skip_discover_and_track_skills_per_epoch(tmp_path):
     assert per_epoch["skills_outside_by_mean"][-1] == sum(per_epoch["skill_mean_final_outside"][-1])
     assert (out / "skills_by_epoch.png").exists()
     assert final["num_skills"] == 10 and len(final["mean_final_outside"]) == 10
-    with pytest.raises(ValueError, match="needs a VQ-VAE"):
+    with pytest.raises(SystemExit):
         edl_recipe.main([*TINY, "--reward", "posterior", "--centroids", str(anchor), "--out", str(tmp_path / "p")])

@@ -1,0 +1,239 @@
+"""Aggregating a sweep: every metric per setting as mean +- 95 % bootstrap CI over seeds.
+
+``summarize_sweep(dir)`` reads each trial's ``metrics.json`` and writes
+
+* ``summary.md``: per setting, every final scalar (the recipe's ``evaluation``, else its last epoch)
+  and every per-epoch scalar at the requested ``epochs`` as ``mean [low, high] (n)``; then each
+  setting's difference from the first setting with a bootstrap CI of the difference, marked where
+  the CI excludes 0 (the difference is outside the seed noise); then, for per-skill per-epoch lists
+  (``skill_outside_share``, ...), the mean over seeds per skill (meaningful when skill ids mean the
+  same goal in every seed, e.g. fixed centroids);
+* ``summary.csv``: one row per (setting, metric) with n, mean, CI and the per-seed values;
+* ``curves.png``: per-epoch curves, mean line and CI band per setting.
+
+The CI is the percentile bootstrap of the mean over seeds (10k resamples, seeded): with few seeds it
+is narrower than a t interval, and n is always shown next to it.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .sweep import SPEC_FILE, SweepError, SweepSpec, plan_trials
+
+__all__ = ["SettingResults", "bootstrap_ci", "bootstrap_difference", "load_sweep", "summarize_sweep"]
+
+#: Per-epoch keys never drawn or tabulated (bookkeeping, not results).
+SKIPPED = ("epoch", "wall_time", "epoch_time", "train_time", "env_steps", "simulated_env_steps", "num_skills",
+           "rollouts_per_skill", "num_steps", "mi_log_k", "states_epoch", "num_states", "learn_s_per_epoch")
+#: Curves drawn first when present (the rest follow up to ``max_curves``).
+PREFERRED_CURVES = ("cell_coverage", "skills_outside_by_mean", "skills_reaching_goal", "eval_return", "entropy",
+                    "final_spread", "sr_success", "disc_accuracy", "model_loss", "state_entropy")
+
+
+def bootstrap_ci(values: Sequence[float], level: float = 0.95, resamples: int = 10_000,
+                 seed: int = 0) -> tuple[float, float, float]:
+    """(mean, low, high): the percentile bootstrap CI of the mean of ``values`` (NaNs dropped)."""
+    x = np.asarray([v for v in values if v is not None and math.isfinite(v)], dtype=float)
+    if x.size == 0:
+        return math.nan, math.nan, math.nan
+    if x.size == 1:
+        return float(x[0]), float(x[0]), float(x[0])
+    rng = np.random.default_rng(seed)
+    means = x[rng.integers(0, x.size, size=(resamples, x.size))].mean(axis=1)
+    tail = (1.0 - level) / 2.0
+    return float(x.mean()), float(np.quantile(means, tail)), float(np.quantile(means, 1.0 - tail))
+
+
+def bootstrap_difference(a: Sequence[float], b: Sequence[float], level: float = 0.95, resamples: int = 10_000,
+                         seed: int = 0) -> tuple[float, float, float]:
+    """(mean(b) - mean(a), low, high), resampling the seeds of each group independently."""
+    x = np.asarray([v for v in a if v is not None and math.isfinite(v)], dtype=float)
+    y = np.asarray([v for v in b if v is not None and math.isfinite(v)], dtype=float)
+    if x.size == 0 or y.size == 0:
+        return math.nan, math.nan, math.nan
+    rng = np.random.default_rng(seed)
+    diffs = (y[rng.integers(0, y.size, size=(resamples, y.size))].mean(axis=1)
+             - x[rng.integers(0, x.size, size=(resamples, x.size))].mean(axis=1))
+    tail = (1.0 - level) / 2.0
+    return float(y.mean() - x.mean()), float(np.quantile(diffs, tail)), float(np.quantile(diffs, 1.0 - tail))
+
+
+@dataclass
+class SettingResults:
+    """The finished trials of one setting: per seed, final scalars and per-epoch curves."""
+
+    label: str
+    seeds: list[int] = field(default_factory=list)
+    finals: list[dict[str, float]] = field(default_factory=list)
+    curves: list[dict[str, list]] = field(default_factory=list)
+
+    def final_values(self, key: str) -> list[float]:
+        return [f.get(key, math.nan) for f in self.finals]
+
+    def epoch_values(self, key: str, epoch: int) -> list[float]:
+        """The per-epoch scalar ``key`` at ``epoch`` (1-based) of every seed that reached it."""
+        out = []
+        for curve in self.curves:
+            values = curve.get(key) or []
+            if len(values) >= epoch and isinstance(values[epoch - 1], (int, float)):
+                out.append(float(values[epoch - 1]))
+        return out
+
+
+def _scalars(row: dict) -> dict[str, float]:
+    return {k: float(v) for k, v in row.items() if isinstance(v, (int, float)) and not isinstance(v, bool)
+            and not k.startswith("time_") and k not in SKIPPED}
+
+
+def load_sweep(directory: str | os.PathLike) -> tuple[SweepSpec, list[SettingResults], list[str]]:
+    """The sweep's spec, its settings' finished results, and the labels of unfinished trials."""
+    directory = Path(directory)
+    try:
+        spec = SweepSpec.from_json(json.loads((directory / SPEC_FILE).read_text()))
+    except FileNotFoundError:
+        raise SweepError(f"{directory} is not a sweep directory (no {SPEC_FILE})") from None
+    except (json.JSONDecodeError, KeyError, TypeError) as err:
+        raise SweepError(f"{directory / SPEC_FILE} is not a sweep record ({err})") from None
+    settings: dict[tuple, SettingResults] = {}
+    missing = []
+    for trial in plan_trials(spec, directory):
+        label = " ".join(f"{f.lstrip('-')}={v}" for f, v in trial.setting) or "default"
+        results = settings.setdefault(trial.setting, SettingResults(label))
+        try:
+            metrics = json.loads((trial.run_dir / "metrics.json").read_text())
+        except (OSError, json.JSONDecodeError):
+            metrics = None
+        if not trial.finished or metrics is None:
+            missing.append(trial.label)
+            continue
+        per_epoch = metrics.get("per_epoch", {})
+        final = metrics.get("evaluation") or metrics.get("final") or {}
+        results.seeds.append(trial.seed)
+        results.finals.append(_scalars(final))
+        results.curves.append({k: v for k, v in per_epoch.items() if isinstance(v, list)})
+    return spec, list(settings.values()), missing
+
+
+def _fmt(mean: float, low: float, high: float, n: int) -> str:
+    if math.isnan(mean):
+        return "—"
+    return f"{mean:.3g} [{low:.3g}, {high:.3g}] ({n})"
+
+
+def _metric_rows(settings: list[SettingResults], epochs: Sequence[int]) -> list[tuple[str, list[list[float]]]]:
+    """(metric name, per-setting values) for final scalars and per-epoch scalars at ``epochs``."""
+    finals = sorted({k for s in settings for f in s.finals for k in f})
+    rows = [(k, [s.final_values(k) for s in settings]) for k in finals]
+    curve_keys = sorted({k for s in settings for c in s.curves for k, v in c.items()
+                         if k not in SKIPPED and not k.startswith("time_") and v and isinstance(v[0], (int, float))})
+    for epoch in epochs:
+        rows += [(f"{k} @ epoch {epoch}", [s.epoch_values(k, epoch) for s in settings]) for k in curve_keys]
+    return [(name, values) for name, values in rows if any(v for v in values)]
+
+
+def _per_skill_rows(settings: list[SettingResults], epochs: Sequence[int]) -> list[str]:
+    lines = []
+    keys = sorted({k for s in settings for c in s.curves for k, v in c.items()
+                   if v and isinstance(v[0], list) and v[0] and isinstance(v[0][0], (int, float, bool))})
+    for key in keys:
+        for epoch in epochs:
+            for s in settings:
+                rows = [c[key][epoch - 1] for c in s.curves if len(c.get(key) or []) >= epoch]
+                if not rows or len({len(r) for r in rows}) != 1:
+                    continue
+                means = np.asarray(rows, dtype=float).mean(axis=0)
+                cells = " ".join(f"{m:.2f}" for m in means)
+                lines.append(f"| {key} | {epoch} | {s.label} | {len(rows)} | {cells} |")
+    return lines
+
+
+def summarize_sweep(directory: str | os.PathLike, epochs: Sequence[int] = (), max_curves: int = 9,
+                    curves: Sequence[str] | None = None) -> Path:
+    """Write ``summary.md``, ``summary.csv`` and ``curves.png`` into the sweep ``directory``; returns the
+    path of ``summary.md``. ``epochs`` adds per-epoch metrics at those epochs (1-based)."""
+    directory = Path(directory)
+    spec, settings, missing = load_sweep(directory)
+    if not any(s.seeds for s in settings):
+        raise SweepError(f"no finished trial in {directory} yet")
+    rows = _metric_rows(settings, epochs)
+    lines = [f"# Sweep summary: {spec.recipe}", "",
+             f"Seeds {list(spec.seeds)}; trailing flags `{' '.join(spec.extra) or '(none)'}`. Cells: mean over seeds "
+             "[95 % bootstrap CI] (n seeds).", ""]
+    if missing:
+        lines += [f"Not finished (left out): {', '.join(missing)}.", ""]
+    lines += ["| metric | " + " | ".join(s.label for s in settings) + " |",
+              "|---|" + "---|" * len(settings)]
+    table = []
+    for name, values in rows:
+        cells = [bootstrap_ci(v) + (len([x for x in v if math.isfinite(x)]),) for v in values]
+        lines.append(f"| {name} | " + " | ".join(_fmt(*c) for c in cells) + " |")
+        table += [(s.label, name, c[3], c[0], c[1], c[2], ";".join(f"{x:.6g}" for x in v))
+                  for s, c, v in zip(settings, cells, values)]
+    if len(settings) > 1:
+        lines += ["", f"Difference from `{settings[0].label}` (mean difference [95 % CI]; ** = CI excludes 0):", "",
+                  "| metric | " + " | ".join(s.label for s in settings[1:]) + " |", "|---|" + "---|" * (len(settings) - 1)]
+        for name, values in rows:
+            cells = []
+            for v in values[1:]:
+                d, lo, hi = bootstrap_difference(values[0], v)
+                mark = " **" if not math.isnan(d) and (lo > 0 or hi < 0) else ""
+                cells.append("—" if math.isnan(d) else f"{d:+.3g} [{lo:+.3g}, {hi:+.3g}]{mark}")
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    skill_lines = _per_skill_rows(settings, epochs)
+    if skill_lines:
+        lines += ["", "Per skill, mean over seeds (skill order as in the recipe's lists):", "",
+                  "| metric | epoch | setting | n | per skill |", "|---|---|---|---|---|", *skill_lines]
+    (directory / "summary.md").write_text("\n".join(lines) + "\n")
+    with open(directory / "summary.csv", "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["setting", "metric", "n", "mean", "ci_low", "ci_high", "values"])
+        writer.writerows(table)
+    _plot_curves(settings, directory / "curves.png", max_curves, curves)
+    return directory / "summary.md"
+
+
+def _plot_curves(settings: list[SettingResults], path: Path, max_curves: int, keys: Sequence[str] | None) -> None:
+    from matplotlib.figure import Figure
+
+    available = {k for s in settings for c in s.curves for k, v in c.items()
+                 if k not in SKIPPED and not k.startswith("time_") and v and isinstance(v[0], (int, float))}
+    if keys is None:
+        keys = [k for k in PREFERRED_CURVES if k in available]
+        keys += sorted(available - set(keys))
+        keys = keys[:max_curves]
+    else:
+        unknown = [k for k in keys if k not in available]
+        if unknown:
+            raise SweepError(f"no per-epoch curves named {unknown}; available: {sorted(available)}")
+    if not keys:
+        return
+    ncols = min(3, len(keys))
+    nrows = -(-len(keys) // ncols)
+    fig = Figure(figsize=(4.0 * ncols, 2.8 * nrows), layout="constrained")
+    axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
+    for ax, key in zip(axes, keys):
+        for s in settings:
+            length = max((len(c.get(key) or []) for c in s.curves), default=0)
+            stats = np.array([bootstrap_ci(s.epoch_values(key, e)) for e in range(1, length + 1)])
+            if not len(stats):
+                continue
+            epochs = np.arange(1, length + 1)
+            line, = ax.plot(epochs, stats[:, 0], label=s.label, marker="o" if length < 12 else None, markersize=3)
+            ax.fill_between(epochs, stats[:, 1], stats[:, 2], color=line.get_color(), alpha=0.2)
+        ax.set_title(key, fontsize=9)
+        ax.set_xlabel("epoch", fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+    for ax in axes[len(keys):]:
+        ax.set_axis_off()
+    axes[0].legend(fontsize=7)
+    fig.savefig(path, dpi=110)

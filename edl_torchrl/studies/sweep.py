@@ -1,0 +1,411 @@
+"""Multi-seed sweeps of any recipe on Ray Tune.
+
+A sweep is a recipe, a grid of flag values and a list of seeds; every (setting, seed) is one trial,
+a Ray Tune trial that runs the recipe script as a user would (``python recipes/<recipe>.py ...
+--seed S --out <sweep>/<setting>/seed_<S>``) in its own single-threaded process. Ray schedules one
+trial per ``--cpus-per-trial`` CPUs of the local machine (``ray.init()``) or of an existing cluster
+(``--address``; every node needs this checkout at the same path and the package installed).
+
+Each trial writes the recipe's usual run directory; a trial that finished leaves
+``trial_done.json`` there. Re-running the same sweep skips finished trials and restarts the others
+with the same ``--out``, where the recipes resume from their own checkpoints. ``sweep.json`` records
+what the directory holds; a different recipe, grid or set of trailing flags is refused.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import itertools
+import json
+import math
+import os
+import re
+import subprocess
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from edl_torchrl.cli import RECIPES, RecipeArgumentError, recipe_parser
+
+__all__ = ["SweepError", "SweepSpec", "Trial", "parse_grid", "plan_trials", "run_sweep", "default_sweep_dir"]
+
+SPEC_FILE = "sweep.json"
+DONE_FILE = "trial_done.json"
+LOG_FILE = "trial.log"
+#: Flags the sweep sets itself on every trial.
+RESERVED_FLAGS = ("--seed", "--out", "--no-progress")
+RECIPES_DIR = Path(__file__).resolve().parents[2] / "recipes"
+
+
+class SweepError(ValueError):
+    """A sweep that cannot start (bad recipe, grid, flags, directory or cluster); nothing was run."""
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepSpec:
+    """What a sweep runs: ``recipe`` over the cartesian product of ``grid`` (flag -> values) x ``seeds``,
+    each trial with the trailing ``extra`` flags too. Flags are spelled as on the command line."""
+
+    recipe: str
+    seeds: tuple[int, ...]
+    grid: tuple[tuple[str, tuple[str, ...]], ...] = ()
+    extra: tuple[str, ...] = ()
+
+    def settings(self) -> list[tuple[tuple[str, str], ...]]:
+        """Every combination of grid values, as ((flag, value), ...) in grid order."""
+        if not self.grid:
+            return [()]
+        flags = [flag for flag, _ in self.grid]
+        return [tuple(zip(flags, values)) for values in itertools.product(*(v for _, v in self.grid))]
+
+    def identity(self) -> dict[str, Any]:
+        """What must match for a directory to hold this sweep (seeds may be added later)."""
+        return {"recipe": self.recipe, "grid": [[f, list(v)] for f, v in self.grid], "extra": list(self.extra)}
+
+    def to_json(self) -> dict[str, Any]:
+        return {**self.identity(), "seeds": list(self.seeds)}
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> "SweepSpec":
+        return cls(recipe=data["recipe"], seeds=tuple(int(s) for s in data["seeds"]),
+                   grid=tuple((f, tuple(v)) for f, v in data["grid"]), extra=tuple(data["extra"]))
+
+
+@dataclasses.dataclass(frozen=True)
+class Trial:
+    """One (setting, seed) of a sweep: its recipe flags and run directory."""
+
+    setting: tuple[tuple[str, str], ...]
+    seed: int
+    argv: tuple[str, ...]
+    run_dir: Path
+
+    @property
+    def label(self) -> str:
+        values = " ".join(f"{flag.lstrip('-')}={_short(value)}" for flag, value in self.setting)
+        return f"{values + ' ' if values else ''}seed={self.seed}"
+
+    @property
+    def finished(self) -> bool:
+        return (self.run_dir / DONE_FILE).exists()
+
+
+def parse_grid(items: Sequence[str]) -> tuple[tuple[str, tuple[str, ...]], ...]:
+    """``["adam=original,torch", "--hidden-layers=2,3"]`` -> ((``--adam``, (...)), ...)."""
+    grid, seen = [], set()
+    for item in items:
+        flag, sep, values = item.partition("=")
+        flag = flag.strip()
+        if not sep or not flag.lstrip("-"):
+            raise SweepError(f"a grid entry is FLAG=V1,V2,...; got {item!r}")
+        flag = "--" + flag.lstrip("-")
+        split = tuple(v.strip() for v in values.split(","))
+        if not values.strip() or any(not v for v in split):
+            raise SweepError(f"grid flag {flag} has an empty value list or an empty value: {item!r}")
+        if flag in seen:
+            raise SweepError(f"grid flag {flag} is given twice")
+        if len(set(split)) != len(split):
+            raise SweepError(f"grid flag {flag} repeats a value: {item!r}")
+        seen.add(flag)
+        grid.append((flag, split))
+    return tuple(grid)
+
+
+def _short(value: str) -> str:
+    """A path value by its file name (``docs/anchors/x.json`` -> ``x``), anything else as given."""
+    return Path(value).stem if "/" in value or value.endswith(".json") else value
+
+
+def _slug(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", text).strip("_") or "_"
+
+
+def _setting_dir(setting: tuple[tuple[str, str], ...]) -> str:
+    if not setting:
+        return "default"
+    return "__".join(f"{_slug(flag.lstrip('-'))}-{_slug(_short(value))}" for flag, value in setting)
+
+
+def _flag_kind(parser, flag: str) -> str | None:
+    """"switch" (an on/off flag), "value" (takes a value) or None (the recipe has no such flag), found
+    by parsing the flag alone."""
+    try:
+        parser.check([flag])
+    except RecipeArgumentError as err:
+        if "unrecognized arguments" in str(err):
+            return None
+        if "expected one argument" in str(err):
+            return "value"
+    return "switch"
+
+
+def _flag_argv(kind: str, flag: str, value: str) -> list[str]:
+    """``[flag, value]``, or for an on/off flag ``[flag]`` / ``[]``."""
+    if kind == "switch":
+        if value.lower() in ("on", "true", "yes", "1"):
+            return [flag]
+        if value.lower() in ("off", "false", "no", "0"):
+            return []
+        raise SweepError(f"{flag} is an on/off flag: use on/off values in the grid, got {value!r}")
+    return [flag, value]
+
+
+def plan_trials(spec: SweepSpec, out: str | os.PathLike) -> list[Trial]:
+    """Every trial of ``spec`` under ``out``, with its flags checked by the recipe's own parser.
+
+    Raises :class:`SweepError` (before anything runs) for an unknown recipe, bad seeds, a flag the
+    sweep sets itself, or flags / values the recipe refuses.
+    """
+    if spec.recipe not in RECIPES:
+        raise SweepError(f"unknown recipe {spec.recipe!r}; choose one of {', '.join(RECIPES)}")
+    if not spec.seeds or len(set(spec.seeds)) != len(spec.seeds):
+        raise SweepError(f"seeds must be a non-empty list without repeats, got {list(spec.seeds)}")
+    used = [f for f, _ in spec.grid] + [a.split("=")[0] for a in spec.extra if a.startswith("--")]
+    reserved = sorted(set(used) & set(RESERVED_FLAGS))
+    if reserved:
+        raise SweepError(f"{', '.join(reserved)}: set by the sweep for every trial (use --seeds, --out); remove")
+    parser = recipe_parser(spec.recipe)
+    kinds = {flag: _flag_kind(parser, flag) for flag, _ in spec.grid}
+    unknown = sorted(f for f, kind in kinds.items() if kind is None)
+    if unknown:
+        raise SweepError(f"recipe {spec.recipe} has no flag {', '.join(unknown)} (see python recipes/"
+                         f"{RECIPES[spec.recipe][0]} --help)")
+    trials, dirs = [], set()
+    for setting in spec.settings():
+        flags = [a for flag, value in setting for a in _flag_argv(kinds[flag], flag, value)]
+        directory = _setting_dir(setting)
+        if directory in dirs:  # two settings whose values shorten to the same name
+            directory = f"{directory}__{hashlib.sha1(repr(setting).encode()).hexdigest()[:6]}"
+        dirs.add(directory)
+        for seed in spec.seeds:
+            run_dir = Path(out) / directory / f"seed_{seed}"
+            argv = (*spec.extra, *flags, "--seed", str(seed), "--out", str(run_dir), "--no-progress")
+            try:
+                parser.check(argv)
+            except RecipeArgumentError as err:
+                values = ", ".join(f"{f}={v}" for f, v in setting) or "the trailing flags"
+                raise SweepError(f"recipe {spec.recipe} refuses the trial ({values}, seed {seed}): {err}") from None
+            trials.append(Trial(setting=setting, seed=seed, argv=argv, run_dir=run_dir))
+    return trials
+
+
+def default_sweep_dir(spec: SweepSpec) -> Path:
+    """``runs/sweeps/<recipe>-<hash of recipe, grid and trailing flags>``: the same command, the same directory."""
+    digest = hashlib.sha1(json.dumps(spec.identity(), sort_keys=True).encode()).hexdigest()[:8]
+    return Path("runs") / "sweeps" / f"{spec.recipe}-{digest}"
+
+
+def check_directory(spec: SweepSpec, out: Path) -> SweepSpec:
+    """The spec to record in ``out/sweep.json`` (seeds merged with those already there); refuses a
+    directory that holds another sweep or other files. Writes nothing."""
+    path = out / SPEC_FILE
+    if path.exists():
+        try:
+            stored = SweepSpec.from_json(json.loads(path.read_text()))
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
+            raise SweepError(f"{path} is not a sweep record ({err}); use another --out") from None
+        if stored.identity() != spec.identity():
+            diff = [k for k in ("recipe", "grid", "extra") if stored.identity()[k] != spec.identity()[k]]
+            raise SweepError(f"{out} holds another sweep (its {', '.join(diff)} differ: {stored.identity()}); "
+                             "use another --out")
+        return dataclasses.replace(spec, seeds=tuple(dict.fromkeys((*stored.seeds, *spec.seeds))))
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise SweepError(f"{out} exists and is not a sweep directory (no {SPEC_FILE}); use another --out")
+    return spec
+
+
+# ---------------------------------------------------------------------------------------------- running
+def run_trial_process(script: str, argv: Sequence[str], run_dir: str | os.PathLike, cwd: str | None = None) -> float:
+    """Run one trial's recipe in a fresh single-threaded process, logging to ``run_dir/trial.log``;
+    write ``trial_done.json`` when it succeeds. Returns its wall time; raises on failure."""
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
+    start = time.time()
+    with open(run_dir / LOG_FILE, "ab") as log:
+        log.write(f"\n$ {sys.executable} {script} {' '.join(argv)}\n".encode())
+        log.flush()
+        process = subprocess.Popen([sys.executable, script, *argv], stdout=log, stderr=subprocess.STDOUT, env=env,
+                                   cwd=cwd, preexec_fn=_die_with_parent if sys.platform == "linux" else None)
+        try:
+            code = process.wait()
+        except BaseException:
+            process.kill()
+            raise
+    seconds = time.time() - start
+    if code != 0:
+        tail = (run_dir / LOG_FILE).read_text(errors="replace").strip().splitlines()[-8:]
+        raise RuntimeError(f"recipe exited with code {code} after {seconds:.0f} s; end of {run_dir / LOG_FILE}:\n"
+                           + "\n".join(tail))
+    (run_dir / DONE_FILE).write_text(json.dumps({"seconds": seconds, "argv": list(argv),
+                                                 "finished": time.strftime("%Y-%m-%d %H:%M:%S")}))
+    return seconds
+
+
+def _die_with_parent() -> None:
+    """Linux: the recipe process gets SIGTERM when the trial's worker dies (an interrupted sweep
+    leaves no orphaned training behind)."""
+    import ctypes
+    import signal
+
+    ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
+def _ray_trial(config: dict) -> None:
+    """The Ray Tune trainable: one trial, then its final scalar metrics reported to Tune."""
+    from ray import tune
+
+    trial = config["trial"]
+    seconds = run_trial_process(trial["script"], trial["argv"], trial["run_dir"], cwd=trial["cwd"])
+    tune.report({"trial_seconds": seconds, **_final_scalars(Path(trial["run_dir"]))})
+
+
+def _final_scalars(run_dir: Path) -> dict[str, float]:
+    try:
+        metrics = json.loads((run_dir / "metrics.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return {}
+    final = metrics.get("evaluation") or metrics.get("final") or {}
+    return {k: float(v) for k, v in final.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+
+
+class _Progress:
+    """One line per finished trial, with the overall ETA (a Ray Tune callback, built lazily)."""
+
+    def __init__(self, total: int, done_before: int, concurrency: int) -> None:
+        self.total, self.done, self.concurrency = total, done_before, max(1, concurrency)
+        self.durations: list[float] = []
+        self.started: dict[str, float] = {}
+        self.failed: list[str] = []
+
+    def start(self, trial) -> None:
+        self.started[trial.trial_id] = time.time()
+
+    def finish(self, trial, error: bool = False) -> None:
+        seconds = time.time() - self.started.pop(trial.trial_id, time.time())
+        self.done += 1
+        label = trial.config["trial"]["label"]
+        if error:
+            self.failed.append(label)
+        else:
+            self.durations.append(seconds)
+        remaining = self.total - self.done
+        eta = ""
+        if remaining and self.durations:
+            mean = sum(self.durations) / len(self.durations)
+            eta = f"; ETA {_minutes(math.ceil(remaining / self.concurrency) * mean)}"
+        result = trial.last_result or {}
+        shown = ", ".join(f"{k} {result[k]:.3g}" for k in ("cell_coverage", "skills_outside_by_mean",
+                                                            "skills_reaching_goal", "mean_return") if k in result)
+        status = "FAILED (see its trial.log)" if error else f"{_minutes(seconds)}{', ' + shown if shown else ''}"
+        print(f"sweep: {self.done}/{self.total} done | {label}: {status}{eta}", flush=True)
+
+    def callback(self):
+        from ray import tune
+
+        progress = self
+
+        class Callback(tune.Callback):
+            def on_trial_start(self, iteration, trials, trial, **info):
+                progress.start(trial)
+
+            def on_trial_complete(self, iteration, trials, trial, **info):
+                progress.finish(trial)
+
+            def on_trial_error(self, iteration, trials, trial, **info):
+                progress.finish(trial, error=True)
+
+        return Callback()
+
+
+def _minutes(seconds: float) -> str:
+    return f"{seconds / 60:.1f} min" if seconds >= 60 else f"{seconds:.0f} s"
+
+
+def _check_reachable(address: str, timeout: float = 5.0) -> None:
+    """Fail fast when ``host:port`` (or ``ray://host:port``) does not answer: ``ray.init`` would keep
+    retrying for minutes. ``auto`` and other forms are left to Ray."""
+    import socket
+
+    match = re.fullmatch(r"(?:ray://)?([^:/]+):(\d+)", address.strip())
+    if match is None:
+        return
+    try:
+        socket.create_connection((match.group(1), int(match.group(2))), timeout=timeout).close()
+    except OSError as err:
+        raise SweepError(f"no Ray cluster at --address {address}: {err}") from None
+
+
+def connect_ray(address: str | None, cpus_per_trial: float, gpus_per_trial: float) -> float:
+    """``ray.init`` (local, all cores; or ``address``); returns how many trials fit at once."""
+    import ray
+
+    if cpus_per_trial <= 0 or gpus_per_trial < 0:
+        raise SweepError(f"--cpus-per-trial must be > 0 and --gpus-per-trial >= 0, got {cpus_per_trial}, {gpus_per_trial}")
+    kwargs = dict(include_dashboard=False, log_to_driver=False, logging_level="ERROR")
+    if address:
+        _check_reachable(address)
+    try:
+        if address:
+            ray.init(address=address, **kwargs)
+        else:
+            ray.init(num_cpus=os.cpu_count(), **kwargs)
+    except (ConnectionError, RuntimeError, ValueError) as err:
+        where = f"at --address {address}" if address else "locally"
+        raise SweepError(f"could not start or join a Ray cluster {where}: {str(err).splitlines()[0]}") from None
+    resources = ray.cluster_resources()
+    cpus, gpus = resources.get("CPU", 0.0), resources.get("GPU", 0.0)
+    if cpus < cpus_per_trial or gpus < gpus_per_trial:
+        ray.shutdown()
+        raise SweepError(f"the Ray cluster has {cpus:g} CPUs and {gpus:g} GPUs; a trial asks for {cpus_per_trial:g} "
+                         f"CPUs and {gpus_per_trial:g} GPUs")
+    fit = cpus // cpus_per_trial
+    return min(fit, gpus // gpus_per_trial) if gpus_per_trial else fit
+
+
+def run_sweep(spec: SweepSpec, out: str | os.PathLike | None = None, *, address: str | None = None,
+              cpus_per_trial: float = 1.0, gpus_per_trial: float = 0.0) -> Path:
+    """Run (or resume) the sweep ``spec`` in ``out`` (default :func:`default_sweep_dir`) on Ray Tune.
+
+    Everything is checked before any trial starts (:class:`SweepError`): recipe, seeds, grid flags and
+    values (by the recipe's parser), the directory, the Ray cluster. Prints one line per finished
+    trial with the overall ETA; returns the sweep directory. Raises ``RuntimeError`` at the end if
+    trials failed (the others finish first).
+    """
+    out = Path(out) if out is not None else default_sweep_dir(spec)
+    trials = plan_trials(spec, out)
+    record = check_directory(spec, out)
+    pending = [t for t in trials if not t.finished]
+    intro = f"sweep: {spec.recipe}, {len(trials)} trials in {out} ({len(trials) - len(pending)} already finished)"
+    if not pending:
+        print(intro, flush=True)
+        return out
+    os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")  # our one line per trial instead of Tune's tables
+    import ray
+    from ray import tune
+
+    concurrency = connect_ray(address, cpus_per_trial, gpus_per_trial)
+    print(f"{intro}; {int(concurrency)} at a time", flush=True)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / SPEC_FILE).write_text(json.dumps(record.to_json(), indent=1))
+    progress = _Progress(len(trials), len(trials) - len(pending), int(min(concurrency, len(pending))))
+    script = str(RECIPES_DIR / RECIPES[spec.recipe][0])
+    configs = [{"script": script, "argv": list(t.argv), "run_dir": str(t.run_dir.resolve()), "label": t.label,
+                "cwd": os.getcwd()} for t in pending]
+    trainable = tune.with_resources(_ray_trial, {"cpu": cpus_per_trial, "gpu": gpus_per_trial})
+    tuner = tune.Tuner(
+        trainable,
+        param_space={"trial": tune.grid_search(configs)},
+        tune_config=tune.TuneConfig(reuse_actors=True),
+        run_config=tune.RunConfig(name=time.strftime("run-%Y%m%d-%H%M%S"), storage_path=str((out / "_ray").resolve()),
+                                  verbose=0, callbacks=[progress.callback()]),
+    )
+    try:
+        tuner.fit()
+    finally:
+        ray.shutdown()
+    if progress.failed:
+        raise RuntimeError(f"{len(progress.failed)} trial(s) failed: {'; '.join(progress.failed)}; see their trial.log")
+    return out

@@ -1,0 +1,67 @@
+"""Run a recipe over a grid of flag values x seeds as Ray Tune trials, then summarise with CIs.
+
+    python recipes/sweep.py run edl_bottleneck --seeds 0 1 2 3 4 --grid adam=original,torch -- --epochs 10
+    python recipes/sweep.py run reverse_mi --seeds 0 1 --address ray://head:10001 --cpus-per-trial 1
+    python recipes/sweep.py summarize runs/sweeps/edl_bottleneck-1a2b3c4d --epochs 10 50
+
+``run``: one single-threaded trial per CPU (``ray.init()`` on this machine, or ``--address`` of a running
+Ray cluster); each trial writes the recipe's usual run directory ``<out>/<setting>/seed_<s>``. Flags after
+``--`` go to every trial. Re-running the same command skips finished trials and resumes the others from
+their checkpoints. Bad recipes, flags, values or directories are refused before anything runs. At the end
+the sweep is summarised as by ``summarize``.
+
+``summarize``: ``summary.md`` (every final metric, and per-epoch metrics at ``--epochs``, as mean [95 %
+bootstrap CI] (n) per setting, differences from the first setting, per-skill means), ``summary.csv`` and
+``curves.png`` (per-epoch curves with CI bands) in the sweep directory.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from edl_torchrl.cli import RECIPES
+from edl_torchrl.studies import SweepError, SweepSpec, parse_grid, run_sweep, summarize_sweep
+
+
+def parse_args(argv: list[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    commands = parser.add_subparsers(dest="command", required=True)
+    run = commands.add_parser("run", help="run (or resume) a sweep")
+    run.add_argument("recipe", choices=sorted(RECIPES))
+    run.add_argument("--seeds", type=int, nargs="+", required=True)
+    run.add_argument("--grid", nargs="*", default=[], metavar="FLAG=V1,V2", help="flag values to sweep")
+    run.add_argument("--out", default=None, help="sweep directory (default runs/sweeps/<recipe>-<hash of the grid>)")
+    run.add_argument("--address", default=None, help="join a running Ray cluster (default: start one here)")
+    run.add_argument("--cpus-per-trial", type=float, default=1.0)
+    run.add_argument("--gpus-per-trial", type=float, default=0.0)
+    run.add_argument("--epochs-in-summary", type=int, nargs="*", default=[], help="as summarize --epochs")
+    summarize = commands.add_parser("summarize", help="summary.md, summary.csv, curves.png of a sweep")
+    summarize.add_argument("directory")
+    summarize.add_argument("--epochs", type=int, nargs="*", default=[], help="also tabulate per-epoch metrics here")
+    summarize.add_argument("--curves", nargs="*", default=None, help="per-epoch metrics to draw (default: the main ones)")
+    extra = []
+    if "--" in argv:
+        extra = argv[argv.index("--") + 1:]
+        argv = argv[:argv.index("--")]
+    args = parser.parse_args(argv)
+    args.extra = extra
+    return args
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parse_args(sys.argv[1:] if argv is None else list(argv))
+    try:
+        if args.command == "run":
+            spec = SweepSpec(recipe=args.recipe, seeds=tuple(args.seeds), grid=parse_grid(args.grid),
+                             extra=tuple(args.extra))
+            out = run_sweep(spec, args.out, address=args.address, cpus_per_trial=args.cpus_per_trial,
+                            gpus_per_trial=args.gpus_per_trial)
+            print(f"sweep: summary in {summarize_sweep(out, epochs=args.epochs_in_summary)}")
+        else:
+            print(summarize_sweep(args.directory, epochs=args.epochs, curves=args.curves).read_text())
+    except SweepError as err:
+        sys.exit(f"sweep: {err}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,100 @@
+"""The sweep tool on real Ray: a tiny grid of 2 trials, resume, summaries with CIs, refused inputs."""
+import json
+import math
+import shutil
+
+import pytest
+
+from edl_torchrl.studies import (SweepError, SweepSpec, bootstrap_ci, bootstrap_difference, parse_grid, plan_trials,
+                                 run_sweep, summarize_sweep)
+from edl_torchrl.studies.sweep import DONE_FILE
+
+TINY_MI = ("--maze", "square", "--epochs", "2", "--updates-per-epoch", "2", "--num-envs", "8", "--eval-rollouts", "2")
+
+
+def test_grid_parsing_and_trial_plan(tmp_path):
+    grid = parse_grid(["adam=original,torch", "--skills=4,6"])
+    assert grid == (("--adam", ("original", "torch")), ("--skills", ("4", "6")))
+    spec = SweepSpec("reverse_mi", seeds=(0, 1), grid=grid, extra=TINY_MI)
+    trials = plan_trials(spec, tmp_path)
+    assert len(trials) == 8 and len({t.run_dir for t in trials}) == 8
+    first = trials[0]
+    assert first.run_dir == tmp_path / "adam-original__skills-4" / "seed_0"
+    assert first.argv[-5:] == ("--seed", "0", "--out", str(first.run_dir), "--no-progress")
+    assert "--adam" in first.argv and first.label == "adam=original skills=4 seed=0"
+    # an on/off flag takes on/off values; a file value is named by its stem
+    smm = plan_trials(SweepSpec("smm", (0,), parse_grid(["shared-policy=on,off"])), tmp_path)
+    assert ["--shared-policy" in t.argv for t in smm] == [True, False]
+    edl = plan_trials(SweepSpec("edl_bottleneck", (0,), parse_grid(["centroids=docs/anchors/layout.json"])), tmp_path)
+    assert edl[0].run_dir.parent.name == "centroids-layout"
+
+
+@pytest.mark.parametrize("spec, message", [
+    (SweepSpec("nope", (0,)), "unknown recipe"),
+    (SweepSpec("reverse_mi", ()), "seeds"),
+    (SweepSpec("reverse_mi", (0, 0)), "seeds"),
+    (SweepSpec("reverse_mi", (0,), parse_grid(["fooflag=1,2"])), "has no flag --fooflag"),
+    (SweepSpec("reverse_mi", (0,), parse_grid(["adam=sgd"])), "invalid choice: 'sgd'"),
+    (SweepSpec("reverse_mi", (0,), extra=("--seed", "3")), "set by the sweep"),
+    (SweepSpec("reverse_mi", (0,), extra=("--epochs", "0")), "must be >= 1"),
+    (SweepSpec("smm", (0,), parse_grid(["shared-policy=maybe"])), "on/off flag"),
+])
+def test_bad_sweeps_are_refused_before_anything_runs(tmp_path, spec, message):
+    with pytest.raises(SweepError, match=message):
+        run_sweep(spec, tmp_path / "sweep")
+    assert not (tmp_path / "sweep").exists()
+
+
+@pytest.mark.parametrize("items", [["adam"], ["adam="], ["adam=a,,b"], ["adam=a,a"], ["adam=a", "adam=b"]])
+def test_bad_grids(items):
+    with pytest.raises(SweepError):
+        parse_grid(items)
+
+
+def test_unreachable_cluster_is_one_clear_error(tmp_path):
+    with pytest.raises(SweepError, match="no Ray cluster at --address 127.0.0.1:1"):
+        run_sweep(SweepSpec("reverse_mi", (0,), extra=TINY_MI), tmp_path / "sweep", address="127.0.0.1:1")
+    assert not (tmp_path / "sweep").exists()
+
+
+def test_bootstrap_intervals():
+    mean, low, high = bootstrap_ci([1.0, 2.0, 3.0, 4.0])
+    assert mean == 2.5 and 1.0 <= low < 2.5 < high <= 4.0
+    assert bootstrap_ci([5.0]) == (5.0, 5.0, 5.0) and all(math.isnan(x) for x in bootstrap_ci([]))
+    assert bootstrap_ci([1.0, 2.0, 3.0]) == bootstrap_ci([1.0, 2.0, 3.0])  # seeded
+    d, lo, hi = bootstrap_difference([0.0, 0.1, 0.2], [1.0, 1.1, 1.2])
+    assert d == pytest.approx(1.0) and lo > 0.7 and hi < 1.3
+
+
+def test_sweep_on_ray_resumes_and_summarises(tmp_path):
+    out = tmp_path / "sweep"
+    spec = SweepSpec("reverse_mi", seeds=(0,), grid=parse_grid(["adam=original,torch"]), extra=TINY_MI)
+    run_sweep(spec, out)
+    trials = plan_trials(spec, out)
+    assert all(t.finished for t in trials)
+    for t in trials:
+        per_epoch = json.loads((t.run_dir / "metrics.json").read_text())["per_epoch"]
+        assert per_epoch["epoch"] == [1, 2]
+        assert json.loads((t.run_dir / "config.json").read_text())["learn"]["adam"] == dict(t.setting)["--adam"]
+    # a directory of another grid is refused; nothing is overwritten
+    other = SweepSpec("reverse_mi", seeds=(0,), grid=parse_grid(["adam=torch"]), extra=TINY_MI)
+    with pytest.raises(SweepError, match="holds another sweep"):
+        run_sweep(other, out)
+    # finished trials are skipped; an interrupted one (no done marker) resumes from its checkpoint
+    stamp = (trials[0].run_dir / "metrics.json").stat().st_mtime_ns
+    checkpoint = trials[1].run_dir / "checkpoints" / "last.pt"
+    checkpoint_stamp = checkpoint.stat().st_mtime_ns
+    (trials[1].run_dir / DONE_FILE).unlink()
+    run_sweep(spec, out)
+    assert (trials[0].run_dir / "metrics.json").stat().st_mtime_ns == stamp
+    assert trials[1].finished and checkpoint.stat().st_mtime_ns == checkpoint_stamp  # resumed after its last epoch
+    log = (trials[1].run_dir / "trial.log").read_text()
+    assert log.count("$ ") == 2  # ran twice: once in full, once resuming
+    summary = summarize_sweep(out, epochs=[1, 2]).read_text()
+    assert "adam=original" in summary and "cell_coverage @ epoch 2" in summary and "(1)" in summary
+    assert "Difference from `adam=original`" in summary
+    assert (out / "summary.csv").read_text().startswith("setting,metric,n,mean,ci_low,ci_high,values")
+    assert (out / "curves.png").stat().st_size > 0
+    # a trial dir that is not finished is left out of the summary, and said so
+    shutil.rmtree(trials[1].run_dir)
+    assert "Not finished (left out): adam=torch seed=0" in summarize_sweep(out).read_text()
