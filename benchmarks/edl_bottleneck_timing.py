@@ -105,9 +105,9 @@ def main(argv=None) -> None:
 
     from edl import EDLEvaluator, build_parser, build_learner
     from edl_torchrl.envs import get_maze
-    from edl_torchrl.stages.discover import DiscoverConfig, discover
-    from edl_torchrl.stages.explore import explore_oracle
-    from edl_torchrl.stages.learn import LearnConfig, learn
+    from edl_torchrl.stages.discovery import DiscoverConfig, discover
+    from edl_torchrl.stages.exploration import explore_oracle
+    from edl_torchrl.stages.learning import LearnConfig, learn
 
     maze = get_maze("bottleneck")
     states = explore_oracle(maze, 4096, generator=torch.Generator().manual_seed(0))

@@ -16,7 +16,7 @@ import torch
 
 torch.set_num_threads(1)
 
-from edl_torchrl.stages.explore import SMMConfig, _STORED_KEYS, _SMMLearner, explore_smm  # noqa: E402
+from edl_torchrl.stages.exploration import SMMConfig, _STORED_KEYS, _SMMLearner, explore_smm  # noqa: E402
 
 
 def _time(fn, repeats: int, chunks: int = 5) -> float:

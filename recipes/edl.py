@@ -39,9 +39,9 @@ from edl_torchrl.modules import make_beta_actor, make_value_critic
 from edl_torchrl.objectives.sibling_rivalry import SR_HIDDEN_SIZES, SiblingRivalry
 from edl_torchrl.rewards.edl import SUCCESS_RADIUS, make_edl_reward
 from edl_torchrl.cli import edl_parser
-from edl_torchrl.stages.discover import DiscoverConfig, FixedCentroids, discover
-from edl_torchrl.stages.explore import explore_oracle, load_states, save_states
-from edl_torchrl.stages.learn import LearnConfig, learn
+from edl_torchrl.stages.discovery import DiscoverConfig, FixedCentroids, discover
+from edl_torchrl.stages.exploration import explore_oracle, load_states, save_states
+from edl_torchrl.stages.learning import LearnConfig, learn
 from edl_torchrl.utils import RunDir
 
 def build_parser(description: str = __doc__, **defaults):
@@ -53,7 +53,7 @@ def explore_states(args, maze, run: RunDir):
     """Stage 1. Oracle samples, or the states of an SMM run (trained here when no buffer is given)."""
     if args.explore == "oracle":
         return explore_oracle(maze, args.num_samples, generator=torch.Generator().manual_seed(args.seed))
-    from edl_torchrl.stages.explore import SMMArtifact, SMMConfig, explore_smm
+    from edl_torchrl.stages.exploration import SMMArtifact, SMMConfig, explore_smm
 
     source = Path(args.smm_buffer) if args.smm_buffer else None
     if source is not None and not (source / "smm_artifact.json").exists():

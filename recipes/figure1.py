@@ -86,7 +86,7 @@ def train_missing(method: str, path: Path, args) -> None:
 def load_policy(method: str, path: Path, device):
     """The trained actor and a template env whose SkillPrior gives it the right skill vectors."""
     if method == "edl":
-        from edl_torchrl.stages.discover import DiscoverArtifact
+        from edl_torchrl.stages.discovery import DiscoverArtifact
 
         artifact = DiscoverArtifact.load(path / "discover", device=device)
         recipe = json.loads((path / "config.json").read_text()).get("recipe", {})

@@ -25,7 +25,7 @@ import torch  # noqa: E402
 from edl_torchrl.cli import smm_parser  # noqa: E402
 from edl_torchrl.envs import get_maze  # noqa: E402
 from edl_torchrl.eval import cell_coverage, plot_curves, plot_states, save_figure, skill_colors, state_entropy  # noqa: E402
-from edl_torchrl.stages.explore import SMMConfig, explore_random, explore_smm  # noqa: E402
+from edl_torchrl.stages.exploration import SMMConfig, explore_random, explore_smm  # noqa: E402
 from edl_torchrl.utils import RunDir, make_logger, seed_everything  # noqa: E402
 
 

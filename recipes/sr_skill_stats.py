@@ -24,9 +24,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from edl import build_learner, build_parser  # noqa: E402
 
 from edl_torchrl.envs import get_maze  # noqa: E402
-from edl_torchrl.stages.discover import DiscoverConfig, discover  # noqa: E402
-from edl_torchrl.stages.explore import load_states  # noqa: E402
-from edl_torchrl.stages.learn import LearnResult  # noqa: E402
+from edl_torchrl.stages.discovery import DiscoverConfig, discover  # noqa: E402
+from edl_torchrl.stages.exploration import load_states  # noqa: E402
+from edl_torchrl.stages.learning import LearnResult  # noqa: E402
 
 
 def skill_stats(run_dir: Path, pairs: int = 100, seed: int = 0) -> list[dict]:

@@ -5,7 +5,7 @@ from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 
 import edl_torchrl.utils.checkpoint as checkpoint_module
-from edl_torchrl.stages.discover import DiscoverArtifact, DiscoverConfig, as_states, discover
+from edl_torchrl.stages.discovery import DiscoverArtifact, DiscoverConfig, as_states, discover
 
 TINY = DiscoverConfig(num_iterations=60, batch_size=32, hidden_sizes=(16, 16), code_size=4, codebook_size=3)
 

@@ -3,7 +3,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from edl_torchrl.stages.explore import explore_oracle, load_states, save_states
+from edl_torchrl.stages.exploration import explore_oracle, load_states, save_states
 
 
 def _square_maze():

@@ -7,7 +7,7 @@ import torch
 
 from edl_torchrl.envs import get_maze
 from edl_torchrl.stages import FixedCentroids
-from edl_torchrl.stages.discover import RANDOM_CODE_STD
+from edl_torchrl.stages.discovery import RANDOM_CODE_STD
 
 ANCHOR = Path(__file__).resolve().parents[1] / "docs" / "anchors" / "original_bottleneck_run1_centroids.json"
 

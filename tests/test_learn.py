@@ -13,7 +13,7 @@ from edl_torchrl.modules import GaussianSkillModel, SkillDiscriminator, make_bet
 from edl_torchrl.objectives import SkillModelLoss
 from edl_torchrl.rewards import ForwardMIReward, ReverseMIReward
 from edl_torchrl.stages import LearnConfig, LearnResult, learn, sample_task_goals
-from edl_torchrl.stages.learn import _apply_final_bootstrap
+from edl_torchrl.stages.learning import _apply_final_bootstrap
 from edl_torchrl.transforms import SkillPrior
 
 K = 4
@@ -217,7 +217,7 @@ def test_input_normalisation_switch_accumulates_statistics_during_updates():
 def test_per_skill_advantage_normalisation_gives_each_skill_zero_mean_unit_std():
     from tensordict import TensorDict
 
-    from edl_torchrl.stages.learn import _normalize_advantage
+    from edl_torchrl.stages.learning import _normalize_advantage
 
     skill_id = torch.tensor([[0, 0, 0], [1, 1, 1], [0, 0, 0], [2, 2, 2]])
     advantage = torch.tensor([[1.0, 2.0, 3.0], [100.0, 110.0, 120.0], [4.0, 5.0, 6.0], [7.0, 7.0, 7.0]]).unsqueeze(-1)

@@ -111,7 +111,7 @@ def test_figure1_trains_missing_runs_then_reuses_them(tmp_path):
 
 def test_edl_recipe_reads_smm_states(tmp_path):
     from edl_torchrl.envs import get_maze
-    from edl_torchrl.stages.explore import save_states
+    from edl_torchrl.stages.exploration import save_states
     from tensordict import TensorDict
 
     states = get_maze("square").sample_uniform(300, generator=torch.Generator().manual_seed(0))
@@ -125,8 +125,8 @@ def test_edl_recipe_reads_smm_states(tmp_path):
 
 def test_sr_flags_select_the_anti_goal_form_and_the_training_starts():
     from edl_torchrl.envs import get_maze
-    from edl_torchrl.stages.discover import DiscoverConfig, discover
-    from edl_torchrl.stages.explore import explore_oracle
+    from edl_torchrl.stages.discovery import DiscoverConfig, discover
+    from edl_torchrl.stages.exploration import explore_oracle
 
     maze = get_maze("square")
     artifact = discover(explore_oracle(maze, 256, generator=torch.Generator().manual_seed(0)),

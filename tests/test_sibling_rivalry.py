@@ -133,7 +133,7 @@ def test_bad_env():
 def test_ppo_with_sibling_rivalry_learns_to_reach_goals():
     """A short PPO run through the learn stage with SR as its batch source brings skills closer to their goals."""
     from edl_torchrl.modules import make_beta_actor, make_value_critic
-    from edl_torchrl.stages.learn import LearnConfig, learn
+    from edl_torchrl.stages.learning import LearnConfig, learn
 
     torch.manual_seed(0)
     centroids = torch.tensor([[0.0, -1.5], [0.0, -3.0]])  # two goals down the square maze's left column

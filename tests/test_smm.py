@@ -12,7 +12,7 @@ from edl_torchrl.modules.sac import SkillMixtureMLP, make_mixture_actor, make_q_
 from edl_torchrl.modules.vae import VAEDensity
 from edl_torchrl.objectives.smm import FusedSACLoss, VAELoss
 from edl_torchrl.rewards.smm import SMMReward
-from edl_torchrl.stages.explore import (
+from edl_torchrl.stages.exploration import (
     SMMArtifact,
     SMMConfig,
     explore_random,
@@ -227,7 +227,7 @@ def test_recomputed_rewards_track_model_updates_and_frozen_ones_do_not():
 
 def test_stage_rewards_follow_the_aux_updates():
     """In the stage's own wiring, an aux update changes the rewards the next SAC sample sees."""
-    from edl_torchrl.stages.explore import _SMMLearner
+    from edl_torchrl.stages.exploration import _SMMLearner
 
     torch.manual_seed(0)
     learner = _SMMLearner(SMMConfig(hidden=(32, 32), nu_density=0.0), "cpu")  # deterministic reward
@@ -246,7 +246,7 @@ def test_stage_rewards_follow_the_aux_updates():
 
 def test_value_network_option_trains_a_v_network_sac_v1():
     """value_network=True: SACLoss with a V(s, z) net (SAC v1, the reference); its loss is in the update."""
-    from edl_torchrl.stages.explore import _SMMLearner
+    from edl_torchrl.stages.exploration import _SMMLearner
 
     with pytest.raises(ValueError, match="needs sac_loss='torchrl'"):
         SMMConfig(value_network=True)

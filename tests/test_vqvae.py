@@ -115,7 +115,7 @@ def test_dead_code_restart():
 def test_training_on_square_oracle_reaches_low_loss_with_all_codes():
     """A short fit on square-maze oracle states: loss falls well below its start, every code is used."""
     from edl_torchrl.envs import get_maze
-    from edl_torchrl.stages.discover import DiscoverConfig, discover
+    from edl_torchrl.stages.discovery import DiscoverConfig, discover
 
     maze = get_maze("square")
     states = maze.sample_uniform(4096, generator=_gen(0))

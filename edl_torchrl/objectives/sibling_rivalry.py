@@ -10,7 +10,7 @@ of a plain distance reward. Only informative episodes enter the PPO batch (the *
 * the closer one only if the two achieved states are within ``epsilon`` of each other or it succeeded;
 * sibling a0 counts as the closer one only on a strict ``<`` (ties go to a1), as the reference.
 
-:class:`SiblingRivalry` is a batch source for :func:`edl_torchrl.stages.learn` (its ``BatchSource``
+:class:`SiblingRivalry` is a batch source for :func:`edl_torchrl.stages.learning` (its ``BatchSource``
 protocol): one ``collect(policy)`` plays ``num_pairs`` pairs as ``2 * num_pairs`` rows of ONE batched env
 (rows ``2p`` and ``2p + 1`` are the siblings of pair p; no Python loop over pairs), forcing the shared s0
 and skill through the ``"start_state"`` / ``"start_skill_id"`` reset inputs, writes ``"antigoal"`` (and

@@ -1,6 +1,6 @@
 """Stages: plain functions taking components and a dataclass config, returning an artifact with save/load."""
-from edl_torchrl.stages.discover import DiscoverArtifact, DiscoverConfig, FixedCentroids, as_states, discover
-from edl_torchrl.stages.explore import (
+from edl_torchrl.stages.discovery import DiscoverArtifact, DiscoverConfig, FixedCentroids, as_states, discover
+from edl_torchrl.stages.exploration import (
     SMMArtifact,
     SMMConfig,
     explore_oracle,
@@ -10,7 +10,7 @@ from edl_torchrl.stages.explore import (
     make_smm_replay_buffers,
     save_states,
 )
-from edl_torchrl.stages.learn import (
+from edl_torchrl.stages.learning import (
     BatchSource,
     CollectorSource,
     LearnConfig,

@@ -11,7 +11,7 @@ policy sees) and the prior over skills (the codes in use).
 * a ``TensorDict`` holding ``("next", "observation")`` (a collected batch or an SMM replay-buffer dump;
   the reference trains on the buffer's *next* states) or ``"observation"`` (the oracle explorer);
 * a TorchRL ``ReplayBuffer`` (its stored transitions, read as above);
-* a path to a TensorDict memmap (``edl_torchrl.stages.explore.save_states``) or a ``.pt`` tensor file.
+* a path to a TensorDict memmap (``edl_torchrl.stages.exploration.save_states``) or a ``.pt`` tensor file.
 
 With ``run_dir`` the stage is resumable: a checkpoint is written every ``checkpoint_every`` iterations and
 the finished artifact is ``run_dir/vqvae.pt``; calling ``discover`` again with the same ``run_dir``
