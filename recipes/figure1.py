@@ -31,7 +31,7 @@ from edl_torchrl.transforms import SkillPrior  # noqa: E402
 from edl_torchrl.utils import write_json_atomic  # noqa: E402
 
 MAZE = "bottleneck"
-START_ROOM = lambda s: (s[:, 0] < 4.5) & (s[:, 1] < 4.5)  # noqa: E731  (edl_reference §2.5)
+START_ROOM = lambda s: (s[:, 0] < 4.5) & (s[:, 1] < 4.5)  # noqa: E731  (docs/reference.md §2.5)
 PANELS = (("forward_mi", "Forward MI"), ("reverse_mi", "Reverse MI"), ("edl", "EDL"))
 
 

@@ -1,4 +1,4 @@
-"""Reverse-MI (DIAYN-like) baseline: PPO skills rewarded by log q(z|s') - log p(z) (edl_reference §4.1).
+"""Reverse-MI (DIAYN-like) baseline: PPO skills rewarded by log q(z|s') - log p(z) (docs/reference.md §4.1).
 
     python recipes/reverse_mi.py --maze bottleneck --epochs 50 --seed 0
 

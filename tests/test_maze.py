@@ -1,4 +1,4 @@
-"""Maze geometry and the §2.3 collision rule (edl_reference.md §2.3-§2.5, §12)."""
+"""Maze geometry and the §2.3 collision rule (docs/reference.md §2.3-§2.5, §12)."""
 import math
 import random
 

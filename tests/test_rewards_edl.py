@@ -1,4 +1,4 @@
-"""EDL reward formulas against hand-computed values (edl_reference.md §4.4-§4.6)."""
+"""EDL reward formulas against hand-computed values (docs/reference.md §4.4-§4.6)."""
 import math
 
 import pytest

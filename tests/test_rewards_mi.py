@@ -75,7 +75,7 @@ def test_forward_mi_hand_computed_and_no_underflow_far_away():
 
 
 def test_appendix_a_perfect_densities_both_forms():
-    """Two skills on a 7x7 grid walking left / right from the centre tile (edl_reference §10)."""
+    """Two skills on a 7x7 grid walking left / right from the centre tile (docs/reference.md §10)."""
     n_tiles, centre = 49, 24
     rho = torch.zeros(2, n_tiles)  # rho(s | z), 5 visits per skill
     rho[0, [24, 23, 22, 21, 25]] = 1.0  # west along the middle row, one step east too

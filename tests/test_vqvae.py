@@ -1,4 +1,4 @@
-"""VQ-VAE module and loss (edl_reference.md §4.4)."""
+"""VQ-VAE module and loss (docs/reference.md §4.4)."""
 import math
 
 import pytest

@@ -1,7 +1,7 @@
 """Point-maze geometry: the paper's layouts as data, and the exact, batched collision rule.
 
 A maze is a set of unit cells centred on integer coordinates and a set of unit walls on the
-half-integer grid (``edl_reference.md`` §2.2). Only the walls matter for the dynamics; the cells
+half-integer grid (``docs/reference.md`` §2.2). Only the walls matter for the dynamics; the cells
 define the free space (oracle prior, coverage) and the start/goal cells define resets.
 
 ``Maze.move`` implements §2.3 exactly and fully vectorised: walls are stored as a dense boolean
@@ -197,7 +197,7 @@ class Maze:
         corner_rule: str = "exact",
         start_room: Sequence[float] | None = None,
     ) -> Maze:
-        """Build a maze from an ASCII map in the style of ``edl_reference.md`` §2.5.
+        """Build a maze from an ASCII map in the style of ``docs/reference.md`` §2.5.
 
         Wall lines (``+---+   +``) alternate with cell lines (``| S   . |###``), top row = largest y;
         each cell is 4 characters wide. In a cell line the centre character is ``.`` (free cell),
@@ -385,7 +385,9 @@ class Maze:
             collided = torch.maximum(hit[0], hit[1])
             if blocked is None:
                 blocked = collided
-            if not float(collided.sum()):
+            # rows without a collision are unchanged by a further level, so the early exit is only an
+            # optimisation: taken on the CPU, skipped elsewhere (it would cost a host sync per level)
+            if pos.device.type == "cpu" and not float(collided.sum()):
                 break
             # fraction of the step at which each axis collides (>= _NEVER - 1 where it does not)
             when = torch.add(frac, 1.0 - hit, alpha=_NEVER)  # exact where hit (adds 0)

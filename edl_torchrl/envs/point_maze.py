@@ -10,17 +10,21 @@ from torchrl.envs import EnvBase
 
 from .maze import Maze, get_maze
 
-__all__ = ["PointMazeEnv", "ACTION_RANGE"]
+__all__ = ["PointMazeEnv", "ACTION_RANGE", "SUCCESS_RADIUS"]
 
 #: Per-axis bound of the displacement actions (``action_range`` of every maze used by EDL).
 ACTION_RANGE = 0.95
+#: A state within this distance of its goal counts as reaching it (the original's ``dist_threshold``): the
+#: success bonus of the EDL rewards, Sibling Rivalry's achieved state, goal success in evaluations.
+SUCCESS_RADIUS = 0.15
 
 
 class PointMazeEnv(EnvBase):
     """N point mazes stepped together (``batch_size=[num_envs]``), with the exact §2.3 physics.
 
     * observation ``"observation"`` [N, 2]: the agent position; action ``"action"`` [N, 2]: a
-      displacement, clamped to [-0.95, 0.95] (non-finite actions raise ``ValueError``).
+      displacement, clamped to [-0.95, 0.95] (another shape, or on the CPU a non-finite action,
+      raises ``ValueError``).
     * reward ``"reward"`` [N, 1]: always 0 (skill discovery supplies intrinsic rewards).
     * episodes last ``max_steps`` steps and end as truncation (``terminated`` is always False).
     * resets: start states follow §2.4 (``Maze.sample_start``); ``"_reset"`` [N, 1] resets only
@@ -118,8 +122,13 @@ class PointMazeEnv(EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get("action")
-        # one cheap reduction on the hot path; the exact check only runs if the sum is not finite
-        if not math.isfinite(float(action.sum())) and not bool(torch.isfinite(action).all()):
+        if action.shape != self._pos.shape:
+            raise ValueError(f"PointMazeEnv needs actions of shape {list(self._pos.shape)} (a 2-D displacement per "
+                             f"env), got {list(action.shape)}")
+        # Non-finite actions raise on the CPU (one cheap reduction); on an accelerator that check would
+        # stall every step on a host sync, so there they are left to the policy (a Beta policy cannot
+        # produce them).
+        if action.device.type == "cpu" and not math.isfinite(float(action.sum())):
             raise ValueError("PointMazeEnv got a non-finite action (NaN or inf)")
         action = action.clamp(-ACTION_RANGE, ACTION_RANGE)
         self._pos, _ = self.maze._move(self._pos, action.to(torch.float32), self._repulsion)

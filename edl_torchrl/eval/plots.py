@@ -2,7 +2,7 @@
 
 Every function draws on a given ``ax`` or on a new :class:`matplotlib.figure.Figure` (no pyplot state, no
 ``plt.show()``; works with the Agg backend and in notebooks) and returns the Figure or Axes. Save with
-:func:`save_figure`. Conventions follow the paper's figures (``edl_reference.md`` §9): maze walls in
+:func:`save_figure`. Conventions follow the paper's figures (``docs/reference.md`` §9): maze walls in
 black, one ``tab10`` colour per skill (``tab20`` beyond 10 skills, ``viridis`` beyond 20), skill
 trajectories with alpha 0.2 and linewidth 2, the start as a black dot of markersize 8, hidden axes, and
 limits equal to ``maze.bounds``.

@@ -29,8 +29,11 @@ from typing import Any, Callable, Sequence
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torch import Tensor
-from torchrl.envs import Compose, EnvBase, TransformedEnv
+from torchrl.envs import EnvBase, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from edl_torchrl.envs.point_maze import SUCCESS_RADIUS
+from edl_torchrl.transforms import IntrinsicReward, SkillPrior, find_transforms
 
 from .metrics import (cell_coverage, final_state_spread, goal_success, mean_final_outside, mutual_information_estimate,
                       outside_share)
@@ -111,7 +114,7 @@ class SkillRollouts:
         *,
         inside: Callable[[Tensor], Tensor] | None = None,
         goals: Tensor | None = None,
-        success_radius: float = 0.15,
+        success_radius: float = SUCCESS_RADIUS,
         mutual_information: bool = False,
         **mi_kwargs: Any,
     ) -> dict[str, Any]:
@@ -174,26 +177,6 @@ class SkillRollouts:
         return cls(**torch.load(path, map_location=map_location, weights_only=True))
 
 
-def _skill_priors(transform) -> list:
-    from edl_torchrl.transforms import SkillPrior
-
-    if isinstance(transform, SkillPrior):
-        return [transform]
-    if isinstance(transform, Compose):
-        return [p for t in transform.transforms for p in _skill_priors(t)]
-    return []
-
-
-def _intrinsic_rewards(transform) -> list:
-    from edl_torchrl.transforms import IntrinsicReward
-
-    if isinstance(transform, IntrinsicReward):
-        return [transform]
-    if isinstance(transform, Compose):
-        return [p for t in transform.transforms for p in _intrinsic_rewards(t)]
-    return []
-
-
 def _build_env(env, num_envs: int, max_steps: int, seed: int | None) -> EnvBase:
     """A fresh env with ``num_envs`` rows: from a factory, or rebuilt from a template env."""
     if not isinstance(env, EnvBase):
@@ -221,7 +204,7 @@ def _build_env(env, num_envs: int, max_steps: int, seed: int | None) -> EnvBase:
     if not isinstance(env, TransformedEnv):
         return new_base
     transform = env.transform.clone()
-    for prior in _skill_priors(transform):
+    for prior in find_transforms(transform, SkillPrior):
         # A private generator: forced skills still draw (and discard) samples, which must not advance
         # the training prior's stream.
         prior.generator = torch.Generator(device=prior.generator.device)
@@ -299,7 +282,7 @@ def rollout_skills(
         raise ValueError(f"max_steps must be a positive int, got {max_steps!r}")
 
     # The number of rows depends on K, which a factory env only reveals once built: peek at the template.
-    template_priors = _skill_priors(env.transform) if isinstance(env, TransformedEnv) else None
+    template_priors = find_transforms(env, SkillPrior) if isinstance(env, TransformedEnv) else None
     if skill_ids is None and skill_vectors is None:
         if template_priors is None:
             raise ValueError("pass skill_ids (or skill_vectors) when env is a factory")
@@ -321,7 +304,7 @@ def rollout_skills(
     num_envs = num_skills * num_rollouts
 
     rollout_env = _build_env(env, num_envs, max_steps, seed)
-    priors = _skill_priors(rollout_env.transform) if isinstance(rollout_env, TransformedEnv) else []
+    priors = find_transforms(rollout_env, SkillPrior)
     if not priors:
         raise ValueError("the rollout env has no SkillPrior transform: skills cannot be forced")
     prior = priors[0]
@@ -360,12 +343,10 @@ def rollout_skills(
                 )
             returns = None
             if reward is not None:
-                from edl_torchrl.transforms import IntrinsicReward
-
                 relabel = reward if isinstance(reward, IntrinsicReward) else IntrinsicReward(reward)
                 data = relabel(data)
                 returns = data.get(("next", "reward")).sum(dim=(-2, -1))
-            elif _intrinsic_rewards(getattr(rollout_env, "transform", None)):
+            elif find_transforms(rollout_env, IntrinsicReward):
                 returns = data.get(("next", "reward")).sum(dim=(-2, -1))
 
     observations = data.get("observation")

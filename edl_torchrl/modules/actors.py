@@ -1,4 +1,4 @@
-"""Policy and critic builders: the reference's 2x128 ReLU MLPs as TorchRL modules (edl_reference §3.1-§3.6).
+"""Policy and critic builders: the reference's 2x128 ReLU MLPs as TorchRL modules (docs/reference.md §3.1-§3.6).
 
 * :func:`make_beta_actor`: a ``ProbabilisticActor`` with a :class:`ScaledBeta` head reading
   ``("observation", "skill")`` (concentrations softplus + 1.05, §3.4);
@@ -67,7 +67,7 @@ class TensorValueOperator(DirectWriteMixin, ValueOperator):
 
 
 class RunningNormalizer(nn.Module):
-    """The reference's running input normaliser (``base/modules/normalization.py``, edl_reference §3.2).
+    """The reference's running input normaliser (``base/modules/normalization.py``, docs/reference.md §3.2).
 
     Cumulative sums with no decay: ``sum = 0``, ``sumsq = eps``, ``count = eps`` (eps = 0.01) at init;
     ``mean = sum / count``, ``var = max(sumsq / count - mean^2, eps)`` (so std >= 0.1), output

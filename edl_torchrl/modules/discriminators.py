@@ -1,4 +1,4 @@
-"""Skill models of the mutual-information baselines (edl_reference §4.1, §4.2).
+"""Skill models of the mutual-information baselines (docs/reference.md §4.1, §4.2).
 
 * :class:`SkillDiscriminator` q(z | s'): MLP 2 -> 128 -> 128 -> K logits on the next state (reverse MI);
 * :class:`GaussianSkillModel` q(s' | z): MLP one-hot(z) -> 128 -> 128 -> 2 gives the mean mu(z) of a fixed-variance

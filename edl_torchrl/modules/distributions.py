@@ -1,6 +1,6 @@
 """ScaledBeta: the reference's Beta policy distribution as one multivariate TorchRL-compatible distribution.
 
-The reference (edl_reference §3.4) samples u ~ Beta(alpha, beta) per action dimension and acts with
+The reference (docs/reference.md §3.4) samples u ~ Beta(alpha, beta) per action dimension and acts with
 a = (2u - 1) * 0.95; log pi is the Beta log-density of u summed over the action dims. TorchRL has no Beta
 distribution, and a plain per-dimension ``torch.distributions.Beta`` gives ``[B, 2]`` log-probs, which
 ``ClipPPOLoss`` silently broadcasts into a per-dimension clipped objective (torchrl_notes §3). ``ScaledBeta``

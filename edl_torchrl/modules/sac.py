@@ -1,6 +1,6 @@
 """SAC networks for SMM: a mixture of skill-conditioned tanh-Gaussian policies and twin Q critics.
 
-SMM (edl_reference.md §4.3) explores with a mixture of K policies π(a|s, z), z drawn once per episode by the
+SMM (docs/reference.md §4.3) explores with a mixture of K policies π(a|s, z), z drawn once per episode by the
 ``SkillPrior``. Two parameterisations:
 
 * ``separate_policies=True``: K independent MLPs, kept as stacked weights ``W[K, in, out]``. Every layer runs

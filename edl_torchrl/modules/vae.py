@@ -1,4 +1,4 @@
-"""VAEDensity: the density model q(s'|z) of SMM's novelty reward (edl_reference.md §4.3).
+"""VAEDensity: the density model q(s'|z) of SMM's novelty reward (docs/reference.md §4.3).
 
 A Gaussian VAE over x = [s', one_hot(z)] (6 dims on the mazes). Encoder x → 128×3 → (μ, log σ²) of a
 64-dim code, decoder code → 128×3 → x̂, as the reference's ``VAEDensity`` (no input normaliser). The decoder

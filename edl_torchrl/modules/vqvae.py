@@ -1,4 +1,4 @@
-"""VQ-VAE over states: EDL's Discover model (edl_reference.md §4.4).
+"""VQ-VAE over states: EDL's Discover model (docs/reference.md §4.4).
 
 The VQ-VAE maps a state s to the nearest of K codebook vectors e_k and decodes it back. After training,
 each code k is a skill: its centroid ``c_k = decode(e_k)`` is the goal of skill k, its codebook vector e_k

@@ -1,4 +1,4 @@
-"""LossModules of the MI baselines' skill models (edl_reference §4.1, §4.2).
+"""LossModules of the MI baselines' skill models (docs/reference.md §4.1, §4.2).
 
 * :class:`DiscriminatorLoss`: cross-entropy CE(q(. | s'), z), mean over the batch, times ``lambda`` (1);
 * :class:`SkillModelLoss`: mean over the batch of ||s' - mu(z)||^2 (summed over state dims), times ``lambda``.

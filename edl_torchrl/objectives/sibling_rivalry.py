@@ -1,4 +1,4 @@
-"""Sibling Rivalry (Trott et al., 2019) for any goal-reaching reward (edl_reference.md §4.6, §11.2-§11.5).
+"""Sibling Rivalry (Trott et al., 2019) for any goal-reaching reward (docs/reference.md §4.6, §11.2-§11.5).
 
 Sibling Rivalry trains on *pairs* of rollouts ("siblings") that share the start state s0 and the skill /
 goal g and act independently. Each sibling's *achieved* state (g if it ended within ``success_radius`` of
@@ -35,6 +35,9 @@ from torch import Tensor, nn
 from torchrl.envs import EnvBase, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from edl_torchrl.envs.point_maze import SUCCESS_RADIUS
+from edl_torchrl.transforms.lookup import find_skill_prior
+
 __all__ = [
     "SiblingRivalry",
     "SiblingOutcome",
@@ -60,7 +63,7 @@ class SiblingOutcome(NamedTuple):
     closer: Tensor  # [P] long: index (0 or 1) of the sibling whose achieved state is closer to the goal
 
 
-def sibling_outcome(final_states: Tensor, goals: Tensor, *, success_radius: float = 0.15,
+def sibling_outcome(final_states: Tensor, goals: Tensor, *, success_radius: float = SUCCESS_RADIUS,
                     epsilon: float = SR_EPSILON) -> SiblingOutcome:
     """Anti-goals and the inclusion rule for ``P`` sibling pairs, fully batched.
 
@@ -85,22 +88,6 @@ def sibling_outcome(final_states: Tensor, goals: Tensor, *, success_radius: floa
     is_closer = torch.nn.functional.one_hot(closer, 2).bool()  # [P, 2]
     include = ~is_closer | (within_epsilon.unsqueeze(1) | success)
     return SiblingOutcome(achieved=achieved, antigoal=antigoal, success=success, include=include, closer=closer)
-
-
-def _skill_prior(env: EnvBase):
-    from torchrl.envs.transforms import Compose
-
-    from edl_torchrl.transforms import SkillPrior
-
-    transform = env.transform if isinstance(env, TransformedEnv) else None
-    stack = [transform] if transform is not None else []
-    while stack:
-        t = stack.pop(0)
-        if isinstance(t, SkillPrior):
-            return t
-        if isinstance(t, Compose):
-            stack.extend(t.transforms)
-    raise ValueError("SiblingRivalry needs a TransformedEnv with a SkillPrior transform (to force shared skills)")
 
 
 class SiblingRivalry:
@@ -135,7 +122,7 @@ class SiblingRivalry:
         *,
         goal_fn: Callable[[TensorDictBase], Tensor] | None = None,
         epsilon: float = SR_EPSILON,
-        success_radius: float = 0.15,
+        success_radius: float = SUCCESS_RADIUS,
         terminal_gamma: bool = True,
         start_sampler: Callable[[int, torch.Generator], Tensor] | None = None,
         seed: int = 0,
@@ -145,7 +132,7 @@ class SiblingRivalry:
             raise ValueError(f"the env must have an even batch size [2 * num_pairs], got {tuple(env.batch_size)}")
         self.env, self.reward = env, reward
         self.num_pairs = num_envs // 2
-        self.prior = _skill_prior(env)
+        self.prior = find_skill_prior(env, "SiblingRivalry")
         self.goal_fn = goal_fn if goal_fn is not None else getattr(reward, "goal", None)
         if self.goal_fn is None:
             raise ValueError("pass goal_fn, or a reward with a goal(td) method")

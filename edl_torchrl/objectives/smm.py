@@ -1,6 +1,6 @@
 """Losses of the SMM explore stage: ``VAELoss`` (the density model) and ``FusedSACLoss`` (a faster SACLoss).
 
-VAELoss (edl_reference.md §4.3):
+VAELoss (docs/reference.md §4.3):
 
 ``loss_vae = coeff * (beta * mean_batch[ sum_code KL(N(mu, sigma^2) || N(0, I)) ] + mean_{batch, dims}[(x - x_hat)^2])``
 

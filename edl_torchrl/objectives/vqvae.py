@@ -1,4 +1,4 @@
-"""VQ-VAE loss (edl_reference.md §4.4): reconstruction in raw units + codebook term + β · commitment."""
+"""VQ-VAE loss (docs/reference.md §4.4): reconstruction in raw units + codebook term + β · commitment."""
 from __future__ import annotations
 
 from dataclasses import dataclass

@@ -1,4 +1,4 @@
-"""EDL rewards from a frozen VQ-VAE (edl_reference.md §4.4-§4.6, §11.1).
+"""EDL rewards from a frozen VQ-VAE (docs/reference.md §4.4-§4.6, §11.1).
 
 Every reward is an ``nn.Module`` whose ``forward(td) -> Tensor[*B, 1]`` reads a transition tensordict: the
 skill index ``"skill_id"`` ``[*B]`` and the next state ``("next", "observation")`` ``[*B, 2]`` (plus
@@ -23,6 +23,7 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torch import Tensor, nn
 
+from edl_torchrl.envs.point_maze import SUCCESS_RADIUS
 from edl_torchrl.modules.vqvae import VQVAE
 
 __all__ = [
@@ -35,8 +36,6 @@ __all__ = [
     "make_edl_reward",
 ]
 
-SUCCESS_RADIUS = 0.15
-"""The reference's ``dist_threshold``: a state within this L2 distance of its goal counts as success."""
 
 
 def _centroid_table(centroids: Tensor | VQVAE) -> Tensor:

@@ -1,4 +1,4 @@
-"""Mutual-information skill rewards (edl_reference §4.1, §4.2; Appendix A / §10).
+"""Mutual-information skill rewards (docs/reference.md §4.1, §4.2; Appendix A / §10).
 
 Both are reward modules in the DESIGN.md sense: ``forward(td) -> Tensor[*B, 1]`` on transition tensordicts
 (reading ``"skill_id"`` and ``("next", "observation")``), used through

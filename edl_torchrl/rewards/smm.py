@@ -1,4 +1,4 @@
-"""SMMReward: State Marginal Matching's intrinsic reward with a uniform target (edl_reference.md §4.3).
+"""SMMReward: State Marginal Matching's intrinsic reward with a uniform target (docs/reference.md §4.3).
 
 ``r = nu_D * [log q_D(z | s') + log K] + nu_rho * novelty(s', z)``
 

@@ -1,4 +1,4 @@
-"""Discover stage: fit EDL's VQ-VAE on states from any explore source (edl_reference.md §4.4, §7, §8.3).
+"""Discover stage: fit EDL's VQ-VAE on states from any explore source (docs/reference.md §4.4, §7, §8.3).
 
 ``discover(states, config)`` fits a :class:`~edl_torchrl.modules.VQVAE` with :class:`~edl_torchrl.objectives.VQVAELoss`
 and returns a :class:`DiscoverArtifact`: the trained model, its loss curve, code usage and dead codes.
@@ -55,7 +55,7 @@ class DiscoverConfig:
     normalize_inputs: bool = True
     """Standardise states with a dataset normaliser fitted once (``vae_args.normalize_inputs``)."""
     beta: float = 1.5
-    """Commitment weight (reference config 1.5; the paper's grid is 0.25-1.25, edl_reference §11.11)."""
+    """Commitment weight (reference config 1.5; the paper's grid is 0.25-1.25, docs/reference.md §11.11)."""
     num_iterations: int = 50_000
     """Adam steps (``train_vqvae.py --dur 50000``)."""
     batch_size: int = 256

@@ -1,6 +1,6 @@
 """Explore stage: gather states for the Discover stage.
 
-Two explorers feed the VQ-VAE (edl_reference.md §1, §2.4, §4.3):
+Two explorers feed the VQ-VAE (docs/reference.md §1, §2.4, §4.3):
 
 * ``explore_oracle``: states drawn uniformly over the maze's free space (the reference's
   ``Maze.sample()``), optionally restricted by a user prior through rejection sampling
@@ -91,7 +91,7 @@ def load_states(path: str | Path, device: torch.device | str = "cpu") -> TensorD
 
 
 # --------------------------------------------------------------------------------------------------------
-# State Marginal Matching (edl_reference.md §4.3, §6, §8.2)
+# State Marginal Matching (docs/reference.md §4.3, §6, §8.2)
 # --------------------------------------------------------------------------------------------------------
 _REWARD_MODES = ("recompute", "frozen")
 _SAC_LOSSES = ("fused", "torchrl")
@@ -452,7 +452,7 @@ def explore_smm(
     logger=None,
     progress: bool = True,
 ) -> SMMArtifact:
-    """State Marginal Matching with a mixture of skill-conditioned SAC policies (edl_reference.md §4.3, §6).
+    """State Marginal Matching with a mixture of skill-conditioned SAC policies (docs/reference.md §4.3, §6).
 
     Each cycle steps ``num_envs`` envs once (skills drawn per episode by ``SkillPrior``), appends the
     transitions to a TorchRL replay buffer, and — once it holds ``warmup_steps`` transitions — runs

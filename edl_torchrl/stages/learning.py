@@ -1,4 +1,4 @@
-"""The Learn stage: skill-conditioned PPO assembled from TorchRL parts (edl_reference §5).
+"""The Learn stage: skill-conditioned PPO assembled from TorchRL parts (docs/reference.md §5).
 
 One *cycle* (the reference's "update") is::
 
@@ -48,7 +48,7 @@ An object with
 A source that wants gamma = 1 without a final bootstrap sets ``LearnConfig(gamma=1.0,
 final_bootstrap="never")`` (or marks ``("next", "terminated")`` itself and uses ``"always"``).
 
-Faithfulness switches (edl_reference §11), defaults follow the reference code
+Faithfulness switches (docs/reference.md §11), defaults follow the reference code
 ----------------------------------------------------------------------------
 * ``adam_eps = 1e-3`` and ``adam = "original"``: eps added before bias correction, as the original code's
   optimiser (``"torch"``: ``torch.optim.Adam``'s form; PyTorch's default eps is 1e-8).
@@ -107,6 +107,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import ClipPPOLoss, LossModule
 from torchrl.objectives.value import GAE
 
+from edl_torchrl.envs.point_maze import SUCCESS_RADIUS
 from edl_torchrl.optim import ADAM_FORMS, make_adam
 from edl_torchrl.transforms import IntrinsicReward
 
@@ -128,7 +129,7 @@ PPO_LOSSES = ("fused", "torchrl")
 
 @dataclasses.dataclass
 class LearnConfig:
-    """PPO learn-stage settings; defaults are the reference's (edl_reference §5, §8.1, Table 3).
+    """PPO learn-stage settings; defaults are the reference's (docs/reference.md §5, §8.1, Table 3).
 
     Attributes:
         epochs: training epochs (paper budget: 50).
@@ -189,7 +190,7 @@ class LearnConfig:
     normalize_advantage: bool = True
     normalize_advantage_per_skill: bool = False
     final_bootstrap: str = "task_goal"
-    goal_threshold: float = 0.15
+    goal_threshold: float = SUCCESS_RADIUS
     goal_margin: float = 0.175
     model_lr: float = 1e-3
     model_adam_eps: float = 1e-3

@@ -39,7 +39,9 @@ class SkillPrior(Transform):
             Stored as a buffer (moves with ``.to(device)``, saved in ``state_dict``).
         seed: seed of the transform's private generator (``None``: drawn from the global RNG once).
         skill_id_key, skill_key, start_skill_id_key: entry names (defaults follow DESIGN.md).
-        device: device of the buffers and of the generator.
+        device: device of the buffers (``probs``, ``embedding``; they follow ``.to(device)``). Skills are
+            drawn on the CPU with a CPU generator and moved to that device: the draws and the generator's
+            state (saved in ``state_dict``) do not depend on the device.
     """
 
     def __init__(
@@ -77,7 +79,7 @@ class SkillPrior(Transform):
             self.register_buffer("embedding", embedding.clone().to(device))
         else:
             self.embedding = None
-        self.generator = torch.Generator(device=device)
+        self.generator = torch.Generator()  # CPU: follows any .to(device) of the transform
         self.set_seed(seed)
 
     # ------------------------------------------------------------------ public helpers
@@ -93,8 +95,9 @@ class SkillPrior(Transform):
         self.generator.manual_seed(int(seed))
 
     def sample(self, n: int) -> torch.Tensor:
-        """Draw ``n`` skill indices from p(z) with the private generator."""
-        return torch.multinomial(self.probs, n, replacement=True, generator=self.generator)
+        """Draw ``n`` skill indices from p(z) with the private generator (on ``probs``' device)."""
+        skills = torch.multinomial(self.probs.cpu(), n, replacement=True, generator=self.generator)
+        return skills.to(self.probs.device, non_blocking=True)
 
     def skill_vector(self, skill_id: torch.Tensor) -> torch.Tensor:
         """The network input for indices ``skill_id`` ``[*B]``: one-hot ``[*B, K]`` or ``embedding[z]``."""
