@@ -17,14 +17,11 @@ the VQ-VAE floor its forward + backward + Adam on 256 states). It prints a table
 from __future__ import annotations
 
 import argparse
-import sys
 import time
-from pathlib import Path
 
 import torch
 from torch import nn
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
 
 
 def _mlp(sizes):
@@ -101,13 +98,10 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
 
-    from torchrl.envs import TransformedEnv
-
-    from edl import EDLEvaluator, build_parser, build_learner
     from edl_torchrl.envs import get_maze
-    from edl_torchrl.stages.discovery import DiscoverConfig, discover
-    from edl_torchrl.stages.exploration import explore_oracle
-    from edl_torchrl.stages.learning import LearnConfig, learn
+    from edl_torchrl.pipelines import EDLOptions, RunOptions
+    from edl_torchrl.pipelines.edl import build_edl_learner
+    from edl_torchrl.stages import DiscoverConfig, LearnConfig, discover, explore_oracle, learn
 
     maze = get_maze("bottleneck")
     states = explore_oracle(maze, 4096, generator=torch.Generator().manual_seed(0))
@@ -128,11 +122,9 @@ def main(argv=None) -> None:
         rows.append((f"VQ-VAE fit, compiled (incl. {compile_cost:.0f} s compile)", compile_cost + step * 50_000,
                      rows[-1][2], "per run"))
 
-    recipe_args = build_parser(maze="bottleneck", reward="sr").parse_args(["--no-progress"])
-    env, reward, actor, critic, source = build_learner(recipe_args, maze, artifact)
-    evaluator = EDLEvaluator(recipe_args, maze, artifact, env, reward)
-    config = LearnConfig(epochs=1, updates_per_epoch=args.updates, num_envs=100, progress=False,
-                         **source.learn_overrides)
+    learner = build_edl_learner(EDLOptions(maze="bottleneck"), LearnConfig(epochs=1, updates_per_epoch=args.updates,
+                                                                           progress=False), maze, artifact, RunOptions())
+    env, actor, critic, source, config = learner.env, learner.actor, learner.critic, learner.source, learner.config
     sizes = []
     original_collect = source.collect
 
@@ -142,7 +134,7 @@ def main(argv=None) -> None:
         return batch
 
     source.collect = collect
-    result = learn(env, actor, critic, config, source=source, model_loss=None, evaluator=evaluator)
+    result = learn(env, actor, critic, config, **learner.learn_kwargs())
     timings = result.timings
     scale = 50 / args.updates  # to a reference epoch of 50 updates
     minibatch = int(sum(sizes) / len(sizes)) // config.num_minibatches

@@ -16,7 +16,7 @@ import torch
 
 torch.set_num_threads(1)
 
-from edl_torchrl.stages.exploration import SMMConfig, _STORED_KEYS, _SMMLearner, explore_smm  # noqa: E402
+from edl_torchrl.stages.smm import SMM_STORED_KEYS, SMMConfig, SMMLearner, explore_smm  # noqa: E402
 
 
 def _time(fn, repeats: int, chunks: int = 5) -> float:
@@ -41,8 +41,8 @@ def part_timings(config: SMMConfig, repeats: int) -> dict[str, float]:
     from edl_torchrl.transforms import IntrinsicReward
 
     torch.manual_seed(0)
-    learner = _SMMLearner(config, "cpu")
-    reference = _SMMLearner(SMMConfig(**{**config.__dict__, "sac_loss": "torchrl"}), "cpu")
+    learner = SMMLearner(config, "cpu")
+    reference = SMMLearner(SMMConfig(**{**config.__dict__, "sac_loss": "torchrl"}), "cpu")
     n, K = 5000, config.num_skills
     z = torch.randint(0, K, (n,))
     onehot = torch.nn.functional.one_hot(z, K).float()

@@ -1,18 +1,22 @@
-"""Command-line flags of the recipes, in one place: the recipes parse with these parsers, and the sweep
-tool checks every trial's flags with the same parsers before any trial starts.
+"""The recipes' command-line flags: one vocabulary, generated from the config dataclasses.
 
-``recipe_parser(name)`` returns the parser of recipe ``name`` (:data:`RECIPES`); ``check_args(name,
-argv)`` parses and raises :class:`RecipeArgumentError` (a ``ValueError``) instead of exiting.
+Every flag is one entry of :data:`FLAGS`: a field of a config dataclass (``LearnConfig``,
+``DiscoverConfig``, ``SMMConfig``, or the recipe options ``RunOptions``, ``EDLOptions``, ``MIOptions``,
+``SMMOptions``), its flag name and its help. Types and defaults come from the dataclass, so a flag
+means the same thing (same field, same default) in every recipe that has it; :func:`build_config`
+turns parsed flags back into the dataclasses. The sweep tool checks a trial's flags with the same
+parsers (:func:`check_args`) before any trial starts.
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import typing
 from collections.abc import Callable, Sequence
+from typing import Any
 
-__all__ = ["RECIPES", "RecipeArgumentError", "RecipeArgumentParser", "check_args", "edl_parser", "mi_parser",
-           "recipe_parser", "smm_parser"]
-
-LOGGERS = ("csv", "tensorboard", "wandb", "mlflow", "none")
+__all__ = ["FLAGS", "RECIPES", "Flag", "RecipeArgumentError", "RecipeArgumentParser", "build_config", "check_args",
+           "config_values", "edl_parser", "make_parser", "mi_parser", "recipe_parser", "smm_parser"]
 
 
 class RecipeArgumentError(ValueError):
@@ -55,139 +59,232 @@ class RecipeArgumentParser(argparse.ArgumentParser):
         super().error(message)
 
 
-def _common(p: argparse.ArgumentParser, out_help: str) -> None:
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--out", default=None, help=out_help)
-    p.add_argument("--no-progress", action="store_true")
+@dataclasses.dataclass(frozen=True)
+class Flag:
+    """``name`` sets ``config.field``; ``switch`` flags take no value and set the field to ``switch``."""
+
+    config: str
+    field: str
+    name: str
+    help: str
+    choices: Callable[[], Sequence[str]] | None = None
+    switch: bool | None = None
+    minimum: float | None = None
+
+    @property
+    def dest(self) -> str:
+        return self.name.lstrip("-").replace("-", "_")
 
 
-def _positive(*names: str):
-    def check(args):
-        bad = [f"--{n.replace('_', '-')}" for n in names if getattr(args, n) is not None and getattr(args, n) < 1]
-        return f"{', '.join(bad)} must be >= 1" if bad else None
-    return check
-
-
-def edl_parser(description: str | None = None, **defaults) -> RecipeArgumentParser:
-    """Flags of ``recipes/edl.py``; ``defaults`` overrides (``edl_bottleneck.py`` pins maze / reward / explore)."""
+def _mazes() -> list[str]:
     from edl_torchrl.envs import maze_names
-    from edl_torchrl.objectives.sibling_rivalry import SR_EPSILON
-    from edl_torchrl.optim import ADAM_FORMS
-    from edl_torchrl.rewards.edl import REWARD_NAMES
 
-    p = RecipeArgumentParser(description=description)
-    p.add_argument("--maze", default="square", choices=maze_names())
-    p.add_argument("--reward", default="sr", choices=REWARD_NAMES, help="EDL reward (sr = EDL + Sibling Rivalry)")
-    p.add_argument("--explore", default="oracle", choices=("oracle", "smm"))
-    p.add_argument("--smm-buffer", default=None, help="SMM run directory or states memmap (explore=smm)")
-    p.add_argument("--smm-epoch", type=int, default=None, help="which saved SMM buffer (default: its config's)")
-    p.add_argument("--centroids", default=None,
-                   help="JSON {\"centroids\": [[x, y], ...], \"codebook\": [[...], ...]} (codebook optional): skip "
-                        "Explore and Discover and use these skill goals (without a codebook each skill's input is "
-                        "a fixed random code, --codebook-seed)")
-    p.add_argument("--codebook-seed", type=int, default=0, help="seed of the random codes for --centroids")
-    p.add_argument("--adam", default="original", choices=ADAM_FORMS,
-                   help="Adam's eps before bias correction (original, as the original code) or after it (torch)")
-    p.add_argument("--epochs", type=int, default=50, help="Learn epochs (paper budget: 50)")
-    _common(p, "run directory (default runs/edl_<reward>_<maze>_s<seed>; edl_bottleneck.py: runs/edl_bottleneck_s<seed>)")
-    budget = p.add_argument_group("budget overrides (defaults = the reference; lower them for quick runs / tests)")
-    budget.add_argument("--num-samples", type=int, default=4096, help="oracle states for the VQ-VAE")
-    budget.add_argument("--vqvae-iterations", type=int, default=50_000)
-    budget.add_argument("--compile-vqvae", action="store_true", help="torch.compile the VQ-VAE step (~20%% faster)")
-    budget.add_argument("--updates-per-epoch", type=int, default=50)
-    budget.add_argument("--num-pairs", type=int, default=50, help="episodes (SR: sibling pairs) per PPO batch")
-    budget.add_argument("--eval-rollouts", type=int, default=20, help="rollouts per skill in evaluations")
-    budget.add_argument("--hidden-layers", type=int, default=None,
-                        help="hidden layers of policy/value (default: 3 for sr as the reference runs it, else 2)")
-    budget.add_argument("--sr-epsilon", type=float, default=SR_EPSILON)
-    budget.add_argument("--skill-prior", default="used", choices=("used", "all"),
-                        help="sample the codes in use (default; dead codes never train) or all K (the reference)")
-    budget.add_argument("--anti-goal", default="rectified", choices=("rectified", "signed"),
-                        help="sr's terminal term min(0, d(s,ag) - d(s,g)) (the reference) or unclipped (ablation)")
-    budget.add_argument("--oracle-starts", type=float, default=0.0,
-                        help="sr: share of training sibling pairs starting at an oracle state instead of the start "
-                             "cell (0 = the reference; evaluation always starts in the start cell)")
-    budget.add_argument("--advantage-norm", default="batch", choices=("batch", "skill"),
-                        help="normalise advantages over the batch (the reference) or per skill (ablation)")
-    p.set_defaults(**defaults)
-    p.add_check(_positive("epochs", "num_samples", "vqvae_iterations", "updates_per_epoch", "num_pairs",
-                          "eval_rollouts", "hidden_layers"))
-    p.add_check(lambda a: None if 0.0 <= a.oracle_starts <= 1.0 else "--oracle-starts must lie in [0, 1]")
+    return maze_names()
+
+
+def _choices(module: str, name: str) -> Callable[[], Sequence[str]]:
+    def load():
+        import importlib
+
+        return getattr(importlib.import_module(module), name)
+    return load
+
+
+_F = Flag
+#: Every recipe flag. Same name, same field, same meaning, everywhere (a name shared by two configs,
+#: such as --epochs of LearnConfig and SMMConfig, sets the same idea in each; a recipe has only one).
+FLAGS: list[Flag] = [
+    # every recipe
+    _F("RunOptions", "seed", "--seed", "seeds everything of the run (networks, envs, samplers)"),
+    _F("RunOptions", "device", "--device", "where networks, envs and batches live (cpu, cuda, cuda:1, ...)"),
+    _F("RunOptions", "out", "--out", "run directory (default: runs/<recipe>_<maze>_s<seed>)"),
+    _F("RunOptions", "logger", "--logger", "TorchRL logger for scalars (csv needs nothing extra)",
+       _choices("edl_torchrl.utils.run", "LOGGER_BACKENDS")),
+    _F("RunOptions", "progress", "--no-progress", "no progress bars", switch=False),
+    _F("RunOptions", "force_new", "--force-new", "start over in --out even if it holds a run of other settings",
+       switch=True),
+    # where the maze, skills and rewards are chosen
+    _F("EDLOptions", "maze", "--maze", "maze (short or the original's name)", _mazes),
+    _F("EDLOptions", "reward", "--reward", "EDL reward: sr (EDL + Sibling Rivalry, the original's), dense "
+       "(1[d <= 0.15] - d, EDL without SR), loglik (-||s' - c_z||^2), posterior (q(z|s'))",
+       _choices("edl_torchrl.rewards.edl", "REWARD_NAMES")),
+    _F("EDLOptions", "explore", "--explore", "where the Discover stage's states come from", lambda: ("oracle", "smm")),
+    _F("EDLOptions", "smm_buffer", "--smm-buffer", "an SMM run directory or a states memmap (--explore smm)"),
+    _F("EDLOptions", "smm_epoch", "--smm-epoch", "which saved SMM buffer (default: the SMM config's)", minimum=1),
+    _F("EDLOptions", "centroids", "--centroids", "JSON {\"centroids\": [[x, y], ...], \"codebook\": [[...], ...]}: "
+       "skip Explore and Discover and use these skill goals (without a codebook, each skill's input is a fixed "
+       "random code, --codebook-seed)"),
+    _F("EDLOptions", "codebook_seed", "--codebook-seed", "seed of the random skill codes of --centroids"),
+    _F("EDLOptions", "num_samples", "--num-samples", "oracle states for the VQ-VAE", minimum=1),
+    _F("EDLOptions", "hidden_layers", "--hidden-layers", "hidden layers of policy and value nets (default: 3 for "
+       "sr, as the original runs it, else 2)", minimum=1),
+    _F("EDLOptions", "sr_epsilon", "--sr-epsilon", "Sibling Rivalry's inclusion distance", minimum=0),
+    _F("EDLOptions", "skill_prior", "--skill-prior", "sample the codes in use (dead codes never train) or all K "
+       "(the original)", lambda: ("used", "all")),
+    _F("EDLOptions", "anti_goal", "--anti-goal", "sr's terminal term: min(0, d(s,ag) - d(s,g)) (rectified, the "
+       "original) or unclipped (signed, an ablation)", lambda: ("rectified", "signed")),
+    _F("EDLOptions", "oracle_starts", "--oracle-starts", "sr: share of training sibling pairs starting at oracle "
+       "states instead of the start cell (0 = the original; evaluation always starts in the start cell)", minimum=0),
+    _F("MIOptions", "maze", "--maze", "maze (short or the original's name)", _mazes),
+    _F("MIOptions", "skills", "--skills", "number of skills K", minimum=2),
+    _F("SMMOptions", "maze", "--maze", "maze (short or the original's name)", _mazes),
+    # Learn stage (LearnConfig)
+    _F("LearnConfig", "epochs", "--epochs", "training epochs (the paper's budget: 50)", minimum=1),
+    _F("LearnConfig", "updates_per_epoch", "--updates-per-epoch", "PPO batches per epoch", minimum=1),
+    _F("LearnConfig", "num_envs", "--batch-episodes", "episodes per PPO batch (Sibling Rivalry: sibling pairs)",
+       minimum=1),
+    _F("LearnConfig", "eval_rollouts_per_skill", "--eval-rollouts", "stochastic rollouts per skill in every "
+       "evaluation", minimum=1),
+    _F("LearnConfig", "adam", "--adam", "Adam's eps before bias correction (original, as the original code) or "
+       "after it (torch)", _choices("edl_torchrl.optim", "ADAM_FORMS")),
+    _F("LearnConfig", "normalize_advantage_per_skill", "--advantage-per-skill", "normalise advantages within each "
+       "skill instead of over the batch (an ablation)", switch=True),
+    # Discover stage (DiscoverConfig)
+    _F("DiscoverConfig", "num_iterations", "--vqvae-iterations", "Adam steps of the VQ-VAE fit", minimum=1),
+    _F("DiscoverConfig", "compile", "--compile-vqvae", "torch.compile the VQ-VAE step", switch=True),
+    # Explore stage, SMM (SMMConfig; unset = SMMConfig.for_maze's value)
+    _F("SMMConfig", "epochs", "--epochs", "training epochs (the paper's budget: 50)", minimum=1),
+    _F("SMMConfig", "num_envs", "--parallel-envs", "envs stepped together, one update per env step on average "
+       "(the original: 1)", minimum=1),
+    _F("SMMConfig", "steps_per_epoch", "--steps-per-epoch", "env steps per epoch", minimum=1),
+    _F("SMMConfig", "warmup_steps", "--warmup-steps", "transitions in the buffer before the first update", minimum=0),
+    _F("SMMConfig", "reward_mode", "--reward-mode", "recompute rewards at sample time, or freeze them at "
+       "collection (the original)", lambda: ("recompute", "frozen")),
+    _F("SMMConfig", "separate_policies", "--shared-policy", "one policy net conditioned on the skill (the "
+       "original) instead of K separate policy heads", switch=False),
+    _F("SMMConfig", "hidden", "--paper-networks", "2 hidden layers (the paper's Table 4) instead of 3 (the code)",
+       switch=True),
+    _F("SMMConfig", "sac_loss", "--sac-loss", "SAC loss implementation", lambda: ("fused", "torchrl")),
+    _F("SMMConfig", "actor_q", "--actor-q", "actor loss on min(Q1, Q2) (SAC v2) or Q1 only (the original)",
+       lambda: ("min", "first")),
+    _F("SMMConfig", "value_network", "--value-network", "SAC v1 with a V(s, z) network, as the original "
+       "(needs --sac-loss torchrl)", switch=True),
+    _F("SMMConfig", "adam", "--adam", "Adam's eps before bias correction (original, as the original code) or "
+       "after it (torch)", _choices("edl_torchrl.optim", "ADAM_FORMS")),
+]
+
+
+def _config_classes() -> dict[str, type]:
+    from edl_torchrl.pipelines.options import EDLOptions, MIOptions, RunOptions, SMMOptions
+    from edl_torchrl.stages import DiscoverConfig, LearnConfig, SMMConfig
+
+    return {c.__name__: c for c in (RunOptions, EDLOptions, MIOptions, SMMOptions, LearnConfig, DiscoverConfig,
+                                    SMMConfig)}
+
+
+def _flag_for(name: str, config: str) -> Flag:
+    for flag in FLAGS:
+        if flag.name == name and flag.config == config:
+            return flag
+    raise KeyError(f"no flag {name} for {config}")
+
+
+def _field_default(cls: type, field: str) -> Any:
+    f = {f.name: f for f in dataclasses.fields(cls)}[field]
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    return f.default_factory()  # type: ignore[misc]
+
+
+def _field_type(cls: type, field: str) -> type:
+    hint = typing.get_type_hints(cls)[field]
+    args = [a for a in typing.get_args(hint) if a is not type(None)]
+    return args[0] if args and hint not in (int, float, str, bool) else hint
+
+
+def _add(parser: argparse.ArgumentParser, flag: Flag, cls: type, default: Any) -> None:
+    if flag.switch is not None:
+        parser.add_argument(flag.name, dest=flag.dest, action="store_true", help=flag.help)
+        return
+    kind = _field_type(cls, flag.field)
+    kwargs: dict[str, Any] = {"dest": flag.dest, "default": default, "help": f"{flag.help} (default: {default})"}
+    if kind in (int, float):
+        kwargs["type"] = kind
+    if flag.choices is not None:
+        kwargs["choices"] = list(flag.choices())
+    parser.add_argument(flag.name, **kwargs)
+
+
+def make_parser(description: str | None, configs: Sequence[str], *, unset: Sequence[str] = (),
+                defaults: dict[str, Any] | None = None) -> RecipeArgumentParser:
+    """A parser with every flag of ``configs`` (config class names); ``unset`` configs default to None (their
+    values then come from elsewhere, e.g. ``SMMConfig.for_maze``); ``defaults``: dest -> recipe default."""
+    classes = _config_classes()
+    parser, seen = RecipeArgumentParser(description=description), set()
+    for config in configs:
+        group = parser.add_argument_group(f"{config} ({classes[config].__module__})")
+        for flag in (f for f in FLAGS if f.config == config):
+            if flag.name in seen:
+                continue
+            seen.add(flag.name)
+            default = None if config in unset else _field_default(classes[config], flag.field)
+            _add(group, flag, classes[config], (defaults or {}).get(flag.dest, default))
+    parser.add_check(_minimums)
+    return parser
+
+
+def _minimums(args: argparse.Namespace) -> str | None:
+    bad = [f"{flag.name} must be >= {flag.minimum:g}" for flag in FLAGS
+           if flag.minimum is not None and isinstance(getattr(args, flag.dest, None), (int, float))
+           and getattr(args, flag.dest) < flag.minimum]
+    return "; ".join(dict.fromkeys(bad)) or None
+
+
+def config_values(args: argparse.Namespace, config: str) -> dict[str, Any]:
+    """The fields of dataclass ``config`` that parsed flags set (None values and unset switches left out)."""
+    values: dict[str, Any] = {}
+    for flag in FLAGS:
+        value = getattr(args, flag.dest, None) if flag.config == config else None
+        if flag.switch is not None and value:
+            values[flag.field] = (128, 128) if flag.field == "hidden" else flag.switch  # --paper-networks: 2 layers
+        elif flag.switch is None and value is not None:
+            values[flag.field] = value
+    return values
+
+
+def build_config(args: argparse.Namespace, config: str, **fixed: Any):
+    """The dataclass ``config`` (a class name, e.g. ``"LearnConfig"``) from parsed flags plus ``fixed`` fields."""
+    return _config_classes()[config](**{**config_values(args, config), **fixed})
+
+
+#: recipe name -> (script under ``recipes/``, parser factory). The sweep tool runs these.
+RECIPES: dict[str, tuple[str, Callable[[], RecipeArgumentParser]]] = {}
+
+
+def edl_parser(description: str | None = None, **defaults: Any) -> RecipeArgumentParser:
+    """Flags of the EDL recipes (``defaults``: dest -> default, e.g. ``maze="bottleneck"``)."""
+    p = make_parser(description, ["RunOptions", "EDLOptions", "LearnConfig", "DiscoverConfig"], defaults=defaults)
+    p.add_check(lambda a: None if a.oracle_starts <= 1 else "--oracle-starts must lie in [0, 1]")
     p.add_check(lambda a: "--oracle-starts applies to sibling pairs: use it with --reward sr"
                 if a.oracle_starts and a.reward != "sr" else None)
     p.add_check(lambda a: "--reward posterior needs a VQ-VAE; --centroids gives goals only"
                 if a.centroids is not None and a.reward == "posterior" else None)
+    p.add_check(lambda a: "--smm-buffer applies to --explore smm" if a.smm_buffer and a.explore != "smm" else None)
     return p
 
 
-def mi_parser(method: str | None = None, description: str | None = None) -> RecipeArgumentParser:
-    """Flags of the MI baselines (``recipes/mi_baseline.py``; ``method`` fixed by ``reverse_mi.py`` /
-    ``forward_mi.py``)."""
-    from edl_torchrl.envs import maze_names
-    from edl_torchrl.optim import ADAM_FORMS
-
-    p = RecipeArgumentParser(description=description)
-    if method is None:
-        p.add_argument("--method", choices=["reverse_mi", "forward_mi"], required=True)
-    else:
-        p.set_defaults(method=method)
-    p.add_argument("--maze", default="bottleneck", choices=maze_names())
-    p.add_argument("--epochs", type=int, default=50, help="training epochs (paper budget: 50)")
-    _common(p, "run directory (default runs/<method>_<maze>_s<seed>)")
-    p.add_argument("--skills", type=int, default=10)
-    p.add_argument("--logger", default="csv", choices=LOGGERS)
-    p.add_argument("--adam", default="original", choices=ADAM_FORMS,
-                   help="Adam's eps before bias correction (original, as the original code) or after it (torch)")
-    budget = p.add_argument_group("budget (defaults = the reference; smaller values for smoke tests)")
-    budget.add_argument("--updates-per-epoch", type=int, default=50)
-    budget.add_argument("--num-envs", type=int, default=50, help="episodes per PPO batch")
-    budget.add_argument("--eval-rollouts", type=int, default=20, help="rollouts per skill in evaluations/plots")
-    p.add_check(_positive("epochs", "updates_per_epoch", "num_envs", "eval_rollouts"))
-    p.add_check(lambda a: None if a.skills >= 2 else "--skills must be >= 2")
-    return p
+def mi_parser(description: str | None = None) -> RecipeArgumentParser:
+    """Flags of the MI baselines (``recipes/reverse_mi.py``, ``recipes/forward_mi.py``)."""
+    return make_parser(description, ["RunOptions", "MIOptions", "LearnConfig"], defaults={"maze": "bottleneck"})
 
 
 def smm_parser(description: str | None = None) -> RecipeArgumentParser:
-    """Flags of ``recipes/smm.py`` (None = the value of ``SMMConfig.for_maze``)."""
-    from edl_torchrl.envs import maze_names
-    from edl_torchrl.optim import ADAM_FORMS
-
-    p = RecipeArgumentParser(description=description)
-    p.add_argument("--maze", default="square", choices=maze_names())
-    p.add_argument("--epochs", type=int, default=50, help="epochs of 1000 env steps (paper budget: 50)")
-    _common(p, "run directory (default runs/smm_<maze>_s<seed>)")
-    p.add_argument("--logger", default="csv", choices=LOGGERS)
-    options = p.add_argument_group("options (defaults: SMMConfig.for_maze; the reference's choice per flag)")
-    options.add_argument("--num-envs", type=int, default=None,
-                         help="envs stepped together, one update per env step on average (10; reference 1)")
-    options.add_argument("--steps-per-epoch", type=int, default=None, help="env steps per epoch (1000)")
-    options.add_argument("--warmup-steps", type=int, default=None, help="transitions before updates (1000)")
-    options.add_argument("--reward-mode", choices=["recompute", "frozen"], default=None,
-                         help="recompute rewards at sample time (default) or freeze them at collection (reference)")
-    options.add_argument("--shared-policy", action="store_true",
-                         help="one policy net conditioned on the skill (reference code) instead of K stacked nets")
-    options.add_argument("--paper-networks", action="store_true", help="2 hidden layers (Table 4) instead of 3")
-    options.add_argument("--sac-loss", choices=["fused", "torchrl"], default=None)
-    options.add_argument("--actor-q", choices=["min", "first"], default=None,
-                         help="actor loss on min(Q1, Q2) (TorchRL's SAC v2, default) or Q1 only (the reference)")
-    options.add_argument("--value-network", action="store_true",
-                         help="SAC v1 with a V(s, z) network and its target, as the reference (needs --sac-loss torchrl)")
-    options.add_argument("--adam", default=None, choices=ADAM_FORMS,
-                         help="Adam's eps before bias correction (original, the default, as the original code) or "
-                              "after it (torch)")
-    p.add_check(_positive("epochs", "num_envs", "steps_per_epoch"))
+    """Flags of ``recipes/smm.py`` (SMMConfig flags left unset take ``SMMConfig.for_maze``'s values)."""
+    p = make_parser(description, ["RunOptions", "SMMOptions", "SMMConfig"], unset=["SMMConfig"])
+    p.add_check(lambda a: "--value-network needs --sac-loss torchrl" if a.value_network and a.sac_loss != "torchrl"
+                else None)
+    p.add_check(lambda a: "--actor-q first needs the fused SAC loss" if a.actor_q == "first" and a.sac_loss == "torchrl"
+                else None)
     return p
 
 
-#: recipe name -> (script under ``recipes/``, parser factory). The sweep tool runs these.
-RECIPES: dict[str, tuple[str, Callable[[], RecipeArgumentParser]]] = {
+RECIPES.update({
     "edl": ("edl.py", lambda: edl_parser()),
     "edl_bottleneck": ("edl_bottleneck.py", lambda: edl_parser(maze="bottleneck", reward="sr", explore="oracle")),
-    "reverse_mi": ("reverse_mi.py", lambda: mi_parser("reverse_mi")),
-    "forward_mi": ("forward_mi.py", lambda: mi_parser("forward_mi")),
+    "reverse_mi": ("reverse_mi.py", lambda: mi_parser()),
+    "forward_mi": ("forward_mi.py", lambda: mi_parser()),
     "smm": ("smm.py", lambda: smm_parser()),
-}
+})
 
 
 def recipe_parser(name: str) -> RecipeArgumentParser:

@@ -1,22 +1,17 @@
-"""Forward-MI (DADS-like) baseline: PPO skills rewarded by log q(s'|z) - log (1/K sum_i q(s'|z_i)) (§4.2).
+"""Forward-MI (DADS-like) baseline: PPO skills rewarded by log q(s'|z) - log 1/K sum_i q(s'|z_i) (§4.2).
 
     python recipes/forward_mi.py --maze bottleneck --epochs 50 --seed 0
 
-The skill model is the reference's state-only unit-variance Gaussian q(s'|z) = N(mu(z), 1/2); the reward
-uses logsumexp (the reference exponentiates and underflows far from the skill means). The steps are in
-``recipes/mi_baseline.py``; outputs go to ``runs/forward_mi_<maze>_s<seed>`` by default.
+The Gaussian skill model q(s'|z) (one-hot z -> 128 -> 128 -> mu(z)) trains on a batch of its own before each
+PPO batch (``edl_torchrl.pipelines.mi.run_mi``); ``metrics.json`` also holds the skills' "goal states" mu(z_i)
+(Appendix Fig. 7). Outputs as ``recipes/reverse_mi.py``, default ``runs/forward_mi_<maze>_s<seed>``.
 """
-from __future__ import annotations
-
-import sys
-from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import mi_baseline  # noqa: E402
+from edl_torchrl.cli import mi_parser
+from edl_torchrl.pipelines.mi import run_mi
 
 
 def main(argv=None) -> dict:
-    return mi_baseline.main(argv, method="forward_mi", description=__doc__.splitlines()[0])
+    return run_mi(mi_parser(__doc__).parse_args(argv), method="forward_mi")
 
 
 if __name__ == "__main__":

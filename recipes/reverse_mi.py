@@ -2,20 +2,18 @@
 
     python recipes/reverse_mi.py --maze bottleneck --epochs 50 --seed 0
 
-The discriminator q(z|s') (2 -> 128 -> 128 -> K on s') trains on a batch of its own before each PPO batch.
-The steps are in ``recipes/mi_baseline.py``; outputs go to ``runs/reverse_mi_<maze>_s<seed>`` by default.
+The discriminator q(z|s') (2 -> 128 -> 128 -> K on s') trains on a batch of its own before each PPO batch
+(``edl_torchrl.pipelines.mi.run_mi``). Writes into ``--out`` (default ``runs/reverse_mi_<maze>_s<seed>``):
+``config.json``, ``metrics.json`` (per-epoch curves and final values: cell coverage, skills leaving the start
+room, eval return, discriminator accuracy, I(S;Z) estimate), ``skills.png``, ``random_states.png`` (an
+untrained policy's states), ``curves.png``, TorchRL logs and checkpoints; a re-run resumes.
 """
-from __future__ import annotations
-
-import sys
-from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import mi_baseline  # noqa: E402
+from edl_torchrl.cli import mi_parser
+from edl_torchrl.pipelines.mi import run_mi
 
 
 def main(argv=None) -> dict:
-    return mi_baseline.main(argv, method="reverse_mi", description=__doc__.splitlines()[0])
+    return run_mi(mi_parser(__doc__).parse_args(argv), method="reverse_mi")
 
 
 if __name__ == "__main__":

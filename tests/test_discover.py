@@ -1,4 +1,6 @@
 """Discover stage: state sources, artifact save/load, figures, resume after an interruption."""
+import dataclasses
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -48,7 +50,7 @@ def test_discover_saves_and_reloads_artifact(tmp_path):
     artifact = discover(states, TINY, run_dir=tmp_path, seed=1, maze=maze, progress=False)
     for name in ("vqvae.pt", "loss.json", "summary.json", "centroids.png", "partition.png"):
         assert (tmp_path / name).exists(), name
-    assert not (tmp_path / "discover_checkpoint.pt").exists()
+    assert not (tmp_path / "checkpoint.pt").exists()
     assert len(artifact.loss_curve) == TINY.num_iterations
     assert sum(artifact.code_usage) == 300
     loaded = DiscoverArtifact.load(tmp_path)
@@ -56,10 +58,14 @@ def test_discover_saves_and_reloads_artifact(tmp_path):
     assert loaded.loss_curve == pytest.approx(artifact.loss_curve)
     assert loaded.config == TINY
     assert not any(p.requires_grad for p in loaded.vqvae.parameters())
-    # a finished run_dir is returned as is, without training again
-    with pytest.warns(UserWarning, match="reusing the finished VQ-VAE"):
-        again = discover(states, TINY, run_dir=tmp_path, seed=99, progress=False)
+    # a finished run_dir is returned as is, without training again; one of other settings is refused
+    again = discover(states, TINY, run_dir=tmp_path, seed=1, progress=False)
     torch.testing.assert_close(again.centroids(), artifact.centroids())
+    with pytest.raises(ValueError, match=r"other settings \(seed 1 -> 99\)"):
+        discover(states, TINY, run_dir=tmp_path, seed=99, progress=False)
+    with pytest.raises(ValueError, match="num_iterations"):
+        discover(states, dataclasses.replace(TINY, num_iterations=TINY.num_iterations + 1), run_dir=tmp_path, seed=1,
+                 progress=False)
     # skill prior over the codes in use, conditioned on the codebook
     prior = artifact.skill_prior(seed=0)
     assert torch.allclose(prior.embedding, artifact.codebook())
@@ -94,7 +100,7 @@ def test_resume_after_interruption_loses_nothing(tmp_path, monkeypatch):
     monkeypatch.setattr(checkpoint_module, "save_checkpoint", save_then_crash)
     with pytest.raises(KeyboardInterrupt):
         discover(states, config, run_dir=tmp_path, seed=5, progress=False)
-    assert calls == [30, 60] and (tmp_path / "discover_checkpoint.pt").exists()
+    assert calls == [30, 60] and (tmp_path / "checkpoint.pt").exists()
     assert not (tmp_path / "vqvae.pt").exists()
     monkeypatch.setattr(checkpoint_module, "save_checkpoint", original)
     resumed = discover(states, config, run_dir=tmp_path, seed=5, progress=False)

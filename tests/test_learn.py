@@ -13,7 +13,8 @@ from edl_torchrl.modules import GaussianSkillModel, SkillDiscriminator, make_bet
 from edl_torchrl.objectives import SkillModelLoss
 from edl_torchrl.rewards import ForwardMIReward, ReverseMIReward
 from edl_torchrl.stages import LearnConfig, LearnResult, learn, sample_task_goals
-from edl_torchrl.stages.learning import _apply_final_bootstrap
+from edl_torchrl.stages import AdvantageEstimator
+from edl_torchrl.utils import make_logger
 from edl_torchrl.transforms import SkillPrior
 
 K = 4
@@ -21,7 +22,7 @@ K = 4
 
 def tiny_config(**overrides):
     base = dict(epochs=2, updates_per_epoch=6, num_envs=16, max_steps=50, num_minibatches=4, model_minibatches=4,
-                eval_rollouts_per_skill=2, progress=False, seed=0, logger="csv")
+                eval_rollouts_per_skill=2, progress=False, seed=0)
     base.update(overrides)
     return LearnConfig(**base)
 
@@ -37,7 +38,7 @@ def test_reverse_mi_learns_and_writes_run_dir(tmp_path):
     config = tiny_config(epochs=4, updates_per_epoch=5, lr=1e-3)  # a larger lr to learn within 20 updates
     env, actor, critic = build(config)
     reward = ReverseMIReward(SkillDiscriminator(K), K)
-    result = learn(env, actor, critic, config, reward=reward, run_dir=tmp_path)
+    result = learn(env, actor, critic, config, reward=reward, run_dir=tmp_path, logger=make_logger(tmp_path))
     curve = result.per_epoch()
     assert len(result.history) == 4
     # the discriminator tells skills apart well above chance (1/K = 0.25) and the intrinsic return rises
@@ -50,7 +51,7 @@ def test_reverse_mi_learns_and_writes_run_dir(tmp_path):
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert metrics["per_epoch"]["eval_return"] == curve["eval_return"]
     assert metrics["final"]["epoch"] == 4
-    assert (tmp_path / "checkpoints" / "last.pt").exists()
+    assert (tmp_path / "checkpoint.pt").exists()
     assert list(tmp_path.rglob("*.csv")), "the CSV logger wrote nothing"
     config_json = json.loads((tmp_path / "config.json").read_text())
     assert config_json["learn"]["epochs"] == 4
@@ -131,14 +132,20 @@ def test_final_bootstrap_switches():
         done=torch.zeros(3, 5, 1, dtype=torch.bool), batch_size=[3, 5])}, batch_size=[3, 5])
     batch["next", "observation"][0, -1] = torch.tensor([4.0, -0.5])  # the centre of goal cells (4, 0)/(4, -1)
     gen = torch.Generator().manual_seed(0)
+
+    def mark(td, final_bootstrap, completion_fn=None):
+        estimator = AdvantageEstimator(make_value_critic(2 + K), gamma=0.99, gae_lambda=0.98, maze=maze,
+                                       final_bootstrap=final_bootstrap, completion_fn=completion_fn, generator=gen)
+        estimator._mark_final_step(td)
+
     always = batch.clone()
-    _apply_final_bootstrap(always, tiny_config(final_bootstrap="always"), None, maze, gen)
+    mark(always, "always")
     assert not always["next", "terminated"].any()
     never = batch.clone()
-    _apply_final_bootstrap(never, tiny_config(final_bootstrap="never"), None, maze, gen)
+    mark(never, "never")
     assert never["next", "terminated"][:, -1].all() and not never["next", "terminated"][:, :-1].any()
     custom = batch.clone()
-    _apply_final_bootstrap(custom, tiny_config(), lambda b: torch.tensor([False, True, False]), maze, gen)
+    mark(custom, "task_goal", lambda b: torch.tensor([False, True, False]))
     assert custom["next", "terminated"][:, -1, 0].tolist() == [False, True, False]
     goals = sample_task_goals(maze, 1000, generator=gen)
     assert (maze.cell_index(goals) >= 0).all()
@@ -166,21 +173,24 @@ def test_bad_arguments():
 
 
 @pytest.mark.parametrize("method", ["reverse_mi", "forward_mi"])
-def test_recipe_end_to_end_tiny_budget(tmp_path, method):
-    import runpy
-    from pathlib import Path
+def test_mi_pipeline_end_to_end_tiny_budget(tmp_path, method):
+    from edl_torchrl.cli import mi_parser
+    from edl_torchrl.pipelines.mi import run_mi
 
-    recipe = runpy.run_path(str(Path(__file__).parents[1] / "recipes" / f"{method}.py"), run_name="recipe")
     out = tmp_path / method
-    final = recipe["main"](["--maze", "square", "--epochs", "1", "--updates-per-epoch", "2", "--num-envs", "8",
-                            "--eval-rollouts", "2", "--out", str(out), "--no-progress", "--seed", "3"])
-    for name in ("config.json", "metrics.json", "skills.png", "random_states.png", "curves.png"):
+    args = mi_parser().parse_args(["--maze", "square", "--epochs", "1", "--updates-per-epoch", "2", "--batch-episodes",
+                                   "8", "--eval-rollouts", "2", "--out", str(out), "--no-progress", "--seed", "3"])
+    final = run_mi(args, method)
+    for name in ("config.json", "metrics.json", "skills.png", "random_states.png", "curves.png", "learn/learn.pt"):
         assert (out / name).exists(), name
     metrics = json.loads((out / "metrics.json").read_text())
     assert 0 < metrics["evaluation"]["cell_coverage"] <= 1
     assert metrics["per_epoch"]["epoch"] == [1]
-    assert json.loads((out / "config.json").read_text())["method"] == method
+    assert json.loads((out / "config.json").read_text())["run"]["recipe"] == method
     assert final["num_skills"] == 10
+    # the saved policy rebuilds from its recorded build spec
+    loaded = LearnResult.load(out / "learn")
+    assert loaded.actor.build_spec["kwargs"]["skill_dim"] == 10 and loaded.model is not None
 
 
 def test_same_seed_same_run():
@@ -217,15 +227,15 @@ def test_input_normalisation_switch_accumulates_statistics_during_updates():
 def test_per_skill_advantage_normalisation_gives_each_skill_zero_mean_unit_std():
     from tensordict import TensorDict
 
-    from edl_torchrl.stages.learning import _normalize_advantage
+    from edl_torchrl.stages.learn_components import normalize_advantage
 
     skill_id = torch.tensor([[0, 0, 0], [1, 1, 1], [0, 0, 0], [2, 2, 2]])
     advantage = torch.tensor([[1.0, 2.0, 3.0], [100.0, 110.0, 120.0], [4.0, 5.0, 6.0], [7.0, 7.0, 7.0]]).unsqueeze(-1)
     batch = TensorDict(skill_id=skill_id, advantage=advantage, batch_size=[4, 3])
-    normed = _normalize_advantage(batch, per_skill=True).squeeze(-1)
+    normed = normalize_advantage(batch, per_skill=True).squeeze(-1)
     for k in (0, 1):
         values = normed[skill_id == k]
         assert values.mean().abs() < 1e-5 and (values.std(correction=0) - 1).abs() < 1e-4
     assert torch.allclose(normed[skill_id == 2], torch.zeros(3))  # constant advantage: centred, no blow-up
-    whole = _normalize_advantage(batch, per_skill=False)
+    whole = normalize_advantage(batch, per_skill=False)
     assert whole.mean().abs() < 1e-5 and not torch.allclose(whole, normed.unsqueeze(-1))

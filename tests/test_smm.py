@@ -12,13 +12,7 @@ from edl_torchrl.modules.sac import SkillMixtureMLP, make_mixture_actor, make_q_
 from edl_torchrl.modules.vae import VAEDensity
 from edl_torchrl.objectives.smm import FusedSACLoss, VAELoss
 from edl_torchrl.rewards.smm import SMMReward
-from edl_torchrl.stages.exploration import (
-    SMMArtifact,
-    SMMConfig,
-    explore_random,
-    explore_smm,
-    make_smm_replay_buffers,
-)
+from edl_torchrl.stages import SMMArtifact, SMMConfig, SMMLearner, explore_random, explore_smm, make_smm_replay_buffers
 
 K = 4
 
@@ -227,10 +221,9 @@ def test_recomputed_rewards_track_model_updates_and_frozen_ones_do_not():
 
 def test_stage_rewards_follow_the_aux_updates():
     """In the stage's own wiring, an aux update changes the rewards the next SAC sample sees."""
-    from edl_torchrl.stages.exploration import _SMMLearner
 
     torch.manual_seed(0)
-    learner = _SMMLearner(SMMConfig(hidden=(32, 32), nu_density=0.0), "cpu")  # deterministic reward
+    learner = SMMLearner(SMMConfig(hidden=(32, 32), nu_density=0.0), "cpu")  # deterministic reward
     sac_replay, aux_replay = make_smm_replay_buffers(learner.reward, 256, batch_size=256)
     sac_replay.extend(_transitions(256))
     with torch.no_grad():
@@ -246,12 +239,11 @@ def test_stage_rewards_follow_the_aux_updates():
 
 def test_value_network_option_trains_a_v_network_sac_v1():
     """value_network=True: SACLoss with a V(s, z) net (SAC v1, the reference); its loss is in the update."""
-    from edl_torchrl.stages.exploration import _SMMLearner
 
     with pytest.raises(ValueError, match="needs sac_loss='torchrl'"):
         SMMConfig(value_network=True)
     torch.manual_seed(0)
-    learner = _SMMLearner(SMMConfig(hidden=(32, 32), value_network=True, sac_loss="torchrl"), "cpu")
+    learner = SMMLearner(SMMConfig(hidden=(32, 32), value_network=True, sac_loss="torchrl"), "cpu")
     sac_replay, _ = make_smm_replay_buffers(learner.reward, 256, batch_size=128)
     sac_replay.extend(_transitions(256))
     value_params = dict(learner.sac_loss.value_network_params.flatten_keys().items())

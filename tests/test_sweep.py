@@ -9,7 +9,7 @@ from edl_torchrl.studies import (SweepError, SweepSpec, bootstrap_ci, bootstrap_
                                  run_sweep, summarize_sweep)
 from edl_torchrl.studies.sweep import DONE_FILE
 
-TINY_MI = ("--maze", "square", "--epochs", "2", "--updates-per-epoch", "2", "--num-envs", "8", "--eval-rollouts", "2")
+TINY_MI = ("--maze", "square", "--epochs", "2", "--updates-per-epoch", "2", "--batch-episodes", "8", "--eval-rollouts", "2")
 
 
 def test_grid_parsing_and_trial_plan(tmp_path):
@@ -82,7 +82,7 @@ def test_sweep_on_ray_resumes_and_summarises(tmp_path):
         run_sweep(other, out)
     # finished trials are skipped; an interrupted one (no done marker) resumes from its checkpoint
     stamp = (trials[0].run_dir / "metrics.json").stat().st_mtime_ns
-    checkpoint = trials[1].run_dir / "checkpoints" / "last.pt"
+    checkpoint = trials[1].run_dir / "checkpoint.pt"
     checkpoint_stamp = checkpoint.stat().st_mtime_ns
     (trials[1].run_dir / DONE_FILE).unlink()
     run_sweep(spec, out)

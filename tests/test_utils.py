@@ -1,7 +1,6 @@
-"""Tests of edl_torchrl.utils: run directory artifacts, checkpoints, logger, seeding, progress, timers."""
+"""Tests of edl_torchrl.utils: run directory artifacts, checkpoints, logger, seeding, timers, file errors."""
 import dataclasses
 import importlib.util
-import io
 import json
 import os
 
@@ -9,15 +8,15 @@ import pytest
 import torch
 
 from edl_torchrl.utils import (
-    Progress,
+    CorruptFileError,
     RunDir,
     SectionTimer,
-    format_duration,
     load_checkpoint,
     log_scalars,
     make_logger,
     save_checkpoint,
     seed_everything,
+    seeded,
 )
 
 
@@ -88,7 +87,7 @@ def test_checkpoint_round_trip(tmp_path):
     assert torch.equal(torch.rand(5, generator=gen2), expected_next)
     assert torch.equal(torch.rand(2), rng_next)
     assert [f for f in os.listdir(path.parent) if f.endswith(".tmp")] == []
-    with pytest.raises(KeyError, match="stored"):
+    with pytest.raises(CorruptFileError, match="stored"):
         load_checkpoint(path, critic=net2)
     with pytest.raises(ValueError, match="at least one"):
         save_checkpoint(tmp_path / "empty.pt")
@@ -121,21 +120,30 @@ def test_seed_everything_reproducible():
         seed_everything(1.5)
 
 
-def test_progress_line_and_disable(monkeypatch):
-    stream = io.StringIO()
-    bar = Progress(total=1000, desc="learn", stream=stream, min_interval=0.0)
-    bar.update(250, ret=1.25)
-    bar.close()
-    text = stream.getvalue()
-    assert "learn" in text and "250/1.0k steps (25%)" in text and "steps/s" in text and "ret=1.25" in text
-    assert "ETA" in text
-    quiet = io.StringIO()
-    monkeypatch.setenv("EDL_NO_PROGRESS", "1")
-    bar = Progress(total=10, stream=quiet, min_interval=0.0)
-    bar.update(10)
-    bar.close()
-    assert quiet.getvalue() == "" and bar.n == 10
-    assert format_duration(75.3) == "1:15" and format_duration(3725) == "1:02:05"
+def test_seeded_block_leaves_the_callers_rng_alone():
+    torch.manual_seed(1)
+    expected_after = torch.rand(3)
+    torch.manual_seed(1)
+    with seeded(7):
+        inside = torch.rand(3)
+    assert torch.equal(torch.rand(3), expected_after)  # the caller's stream continues as if nothing happened
+    with seeded(7):
+        assert torch.equal(torch.rand(3), inside)
+
+
+def test_corrupt_files_are_named_with_a_way_out(tmp_path):
+    bad = tmp_path / "checkpoint.pt"
+    bad.write_bytes(b"not a torch file")
+    with pytest.raises(CorruptFileError, match="checkpoint.pt cannot be read.*delete"):
+        load_checkpoint(bad)
+    run = RunDir(tmp_path / "run")
+    (run.path / "stages.json").write_text("{truncated")
+    with pytest.raises(CorruptFileError, match="stages.json is not valid JSON.*delete"):
+        run.stage_done("learn")
+    ok = tmp_path / "ok.pt"
+    save_checkpoint(ok, model=torch.nn.Linear(2, 2))
+    with pytest.raises(CorruptFileError, match="has no entries"):
+        load_checkpoint(ok, optimizer=torch.optim.SGD([torch.nn.Parameter(torch.zeros(1))], lr=1.0))
 
 
 def test_section_timer_accumulates():

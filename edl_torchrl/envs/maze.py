@@ -508,6 +508,20 @@ class Maze:
 
         return _rejection_sample(_check_count(n), draw, accept, 1000, "start rule")
 
+    def start_sampler(self, oracle_fraction: float = 0.0) -> Callable[[int, torch.Generator], torch.Tensor]:
+        """A start-state sampler ``(n, generator) -> [n, 2]``: the start rule (:meth:`sample_start`), or with
+        probability ``oracle_fraction`` an oracle state (:meth:`sample_uniform`); e.g. a reverse curriculum
+        for Sibling Rivalry's training pairs (``SiblingRivalry(start_sampler=...)``)."""
+        if not 0.0 <= oracle_fraction <= 1.0:
+            raise ValueError(f"oracle_fraction must be in [0, 1], got {oracle_fraction}")
+
+        def sample(n: int, generator: torch.Generator) -> torch.Tensor:
+            start_cell = self.sample_start(n, generator=generator)
+            oracle = self.sample_uniform(n, generator=generator)
+            use_oracle = torch.rand(n, 1, generator=generator, device=start_cell.device) < oracle_fraction
+            return torch.where(use_oracle, oracle, start_cell)
+        return sample
+
     def cell_index(self, pos: torch.Tensor) -> torch.Tensor:
         """Index into ``cells`` of the cell containing each position [..., 2] -> [...] long
         (-1 outside the free cells). Points on a cell boundary round half to even, like ``move``."""

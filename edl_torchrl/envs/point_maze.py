@@ -95,7 +95,20 @@ class PointMazeEnv(EnvBase):
     def _set_seed(self, seed: int | None) -> None:
         if seed is None:  # a fresh seed without reseeding the global RNG
             seed = int(torch.empty((), dtype=torch.int64).random_().item())
-        self._generator.manual_seed(int(seed))
+        self._seed = int(seed)
+        self._generator.manual_seed(self._seed)
+
+    def to(self, device: torch.device | str) -> "PointMazeEnv":
+        """Move the env, its maze, state and generator to ``device`` (the generator restarts from the seed:
+        a generator's state cannot cross device types)."""
+        before = self.device
+        out = super().to(device)
+        if self.device != before:
+            self.maze = self.maze.to(self.device)
+            self._pos, self._steps, self._start = (t.to(self.device) for t in (self._pos, self._steps, self._start))
+            self._generator = torch.Generator(device=self.device).manual_seed(self._seed)
+            self._repulsion = self.maze._repulsion(self._generator, None)
+        return out
 
     def _reset(self, tensordict: TensorDictBase | None, **kwargs) -> TensorDictBase:
         n = self.num_envs

@@ -1,4 +1,5 @@
-"""Skill evaluation: metrics, plots, and batched skill rollouts."""
+"""Skill evaluation: metrics, plots, batched skill rollouts, and the Learn stage's per-epoch evaluators."""
+from .evaluators import EDLEvaluator, SkillEvaluator, skill_metrics
 from .metrics import (
     cell_coverage,
     final_state_spread,
@@ -27,6 +28,9 @@ from .plots import (
 from .rollouts import EXPLORATION_TYPES, SkillRollouts, rollout_skills
 
 __all__ = [
+    "EDLEvaluator",
+    "SkillEvaluator",
+    "skill_metrics",
     "rollout_skills",
     "SkillRollouts",
     "EXPLORATION_TYPES",

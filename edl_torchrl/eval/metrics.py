@@ -169,46 +169,19 @@ def mutual_information_estimate(
         ``{"mi": ..., "log_k": log K, "mi_fraction": mi / log K, "accuracy": held-out accuracy of argmax q,
         "cross_entropy": held-out CE, "skill_entropy": H(Z)}``, all floats.
     """
-    if states.ndim != 2 or states.shape[-1] != 2:
-        raise ValueError(f"states must have shape [M, 2], got {tuple(states.shape)}")
-    if skill_ids.shape != states.shape[:1]:
-        raise ValueError(f"skill_ids must have shape [{states.shape[0]}], got {tuple(skill_ids.shape)}")
-    if num_skills < 2:
-        raise ValueError(f"num_skills must be >= 2, got {num_skills}")
-    if not 0.0 < train_fraction < 1.0:
-        raise ValueError(f"train_fraction must be in (0, 1), got {train_fraction}")
-    num_pairs = states.shape[0]
-    if num_pairs < 4:
-        raise ValueError(f"need at least 4 (state, skill) pairs, got {num_pairs}")
-    skill_ids = skill_ids.long()
-    if skill_ids.min() < 0 or skill_ids.max() >= num_skills:
-        raise ValueError(f"skill_ids must lie in [0, {num_skills}), got range [{int(skill_ids.min())}, {int(skill_ids.max())}]")
+    _check_mi_inputs(states, skill_ids, num_skills, train_fraction)
     device = torch.device(device) if device is not None else states.device
-
     generator = torch.Generator().manual_seed(seed)
+    num_pairs = states.shape[0]
     order = torch.randperm(num_pairs, generator=generator).to(device)
     num_train = min(max(int(round(train_fraction * num_pairs)), 1), num_pairs - 1, max_train)
     train_idx, test_idx = order[:num_train], order[num_train:]
-    states = states.to(device=device, dtype=torch.float32)
-    skill_ids = skill_ids.to(device)
+    states, skill_ids = states.to(device=device, dtype=torch.float32), skill_ids.long().to(device)
     mean = states[train_idx].mean(dim=0)
     std = states[train_idx].std(dim=0).clamp_min(1e-3) if num_train > 1 else torch.ones_like(mean)
-    x_train, y_train = (states[train_idx] - mean) / std, skill_ids[train_idx]
+    classifier = _fit_classifier((states[train_idx] - mean) / std, skill_ids[train_idx], num_skills, hidden, steps, lr,
+                                 generator, device)
     x_test, y_test = (states[test_idx] - mean) / std, skill_ids[test_idx]
-
-    classifier = nn.Sequential(
-        nn.Linear(2, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, num_skills)
-    )
-    _init_mlp(classifier, generator)
-    classifier = classifier.to(device)
-    optimizer = torch.optim.Adam(classifier.parameters(), lr=lr)
-    with torch.enable_grad():
-        for _ in range(steps):
-            loss = nn.functional.cross_entropy(classifier(x_train), y_train)
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
-
     with torch.no_grad():
         logits = classifier(x_test)
         cross_entropy = float(nn.functional.cross_entropy(logits, y_test))
@@ -217,14 +190,41 @@ def mutual_information_estimate(
         skill_entropy = float(-(freq * freq.clamp_min(1e-12).log()).sum())
     log_k = math.log(num_skills)
     mi = min(max(skill_entropy - cross_entropy, 0.0), log_k)
-    return {
-        "mi": mi,
-        "log_k": log_k,
-        "mi_fraction": mi / log_k,
-        "accuracy": accuracy,
-        "cross_entropy": cross_entropy,
-        "skill_entropy": skill_entropy,
-    }
+    return {"mi": mi, "log_k": log_k, "mi_fraction": mi / log_k, "accuracy": accuracy, "cross_entropy": cross_entropy,
+            "skill_entropy": skill_entropy}
+
+
+def _check_mi_inputs(states: Tensor, skill_ids: Tensor, num_skills: int, train_fraction: float) -> None:
+    if states.ndim != 2 or states.shape[-1] != 2:
+        raise ValueError(f"states must have shape [M, 2], got {tuple(states.shape)}")
+    if skill_ids.shape != states.shape[:1]:
+        raise ValueError(f"skill_ids must have shape [{states.shape[0]}], got {tuple(skill_ids.shape)}")
+    if num_skills < 2:
+        raise ValueError(f"num_skills must be >= 2, got {num_skills}")
+    if not 0.0 < train_fraction < 1.0:
+        raise ValueError(f"train_fraction must be in (0, 1), got {train_fraction}")
+    if states.shape[0] < 4:
+        raise ValueError(f"need at least 4 (state, skill) pairs, got {states.shape[0]}")
+    if skill_ids.min() < 0 or skill_ids.max() >= num_skills:
+        raise ValueError(f"skill_ids must lie in [0, {num_skills}), got range [{int(skill_ids.min())}, "
+                         f"{int(skill_ids.max())}]")
+
+
+def _fit_classifier(x: Tensor, y: Tensor, num_skills: int, hidden: int, steps: int, lr: float,
+                    generator: torch.Generator, device) -> nn.Module:
+    """A ``2 -> hidden -> hidden -> K`` ReLU MLP fit by full-batch Adam (seeded init)."""
+    classifier = nn.Sequential(nn.Linear(2, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
+                               nn.Linear(hidden, num_skills))
+    _init_mlp(classifier, generator)
+    classifier = classifier.to(device)
+    optimizer = torch.optim.Adam(classifier.parameters(), lr=lr)
+    with torch.enable_grad():
+        for _ in range(steps):
+            loss = nn.functional.cross_entropy(classifier(x), y)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+    return classifier
 
 
 def _histogram_bins(states: Tensor, maze, bins_per_cell: int) -> Tensor:

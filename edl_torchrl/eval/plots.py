@@ -96,6 +96,9 @@ def plot_skills(
     start: Tensor | Sequence[float] | bool | None = None,
     *,
     colors: np.ndarray | Sequence | None = None,
+    skill_ids: Sequence[int] | None = None,
+    num_colors: int | None = None,
+    legend: bool = False,
     alpha: float = 0.2,
     linewidth: float = 2.0,
     title: str | None = None,
@@ -110,6 +113,11 @@ def plot_skills(
             they all share one, else no marker; ``False``: no marker; or a point ``[2]`` / points ``[N, 2]``.
         colors: ``[K, 3 or 4]`` per-skill colours (default :func:`skill_colors`), e.g. blended colours for
             interpolated skills.
+        skill_ids: the code id of each of the K groups (e.g. ``SkillRollouts.skill_ids``): group k gets colour
+            ``skill_colors(num_colors)[skill_ids[k]]``, so every figure of a run colours a code alike, also
+            when some codes are not rolled out (dead codes).
+        num_colors: the palette size with ``skill_ids`` (default: max id + 1; pass the codebook size).
+        legend: label each group "skill <id>".
         alpha, linewidth: line style (paper: 0.2 and 2).
         title: optional axes title.
     """
@@ -117,13 +125,23 @@ def plot_skills(
     if pos.ndim != 4 or pos.shape[-1] != 2:
         raise ValueError(f"positions must have shape [K, R, T+1, 2], got {pos.shape}")
     num_skills, num_rollouts = pos.shape[:2]
-    palette = skill_colors(num_skills) if colors is None else np.asarray(colors, dtype=float)
+    ids = list(range(num_skills)) if skill_ids is None else [int(k) for k in skill_ids]
+    if len(ids) != num_skills:
+        raise ValueError(f"skill_ids must name each of the {num_skills} skills, got {len(ids)}")
+    if colors is None:
+        palette = skill_colors(num_colors or max(ids) + 1)[ids] if skill_ids is not None else skill_colors(num_skills)
+    else:
+        palette = np.asarray(colors, dtype=float)
     if len(palette) != num_skills:
         raise ValueError(f"colors must have one row per skill ({num_skills}), got {len(palette)}")
     ax = plot_maze(maze, ax)
     segments = pos.reshape(num_skills * num_rollouts, pos.shape[2], 2)
     line_colors = np.repeat(palette, num_rollouts, axis=0)
     ax.add_collection(LineCollection(segments, colors=line_colors, alpha=alpha, linewidths=linewidth))
+    if legend:
+        for k, color in zip(ids, palette):
+            ax.plot([], [], color=color, linewidth=linewidth, label=f"skill {k}")
+        ax.legend(loc="center left", bbox_to_anchor=(1.02, 0.5), fontsize=7, frameon=False)
     start_points = _resolve_start(pos, start)
     if start_points is not None:
         ax.plot(start_points[:, 0], start_points[:, 1], "o", color="black", markersize=8, zorder=5)
@@ -353,16 +371,20 @@ def plot_centroids(
     *,
     legend: bool = True,
     markersize: float = 8.0,
+    dead_codes: Sequence[int] = (),
 ) -> Axes:
-    """The VQ-VAE skill centroids ``[K, 2]`` as coloured dots over the maze, labelled "Code #k"."""
+    """The VQ-VAE skill centroids ``[K, 2]`` as coloured dots over the maze, labelled "Code #k"; codes no
+    training state uses (``dead_codes``) are drawn hollow and labelled "(dead)"."""
     pts = _numpy(centroids)
     if pts.ndim != 2 or pts.shape[-1] != 2:
         raise ValueError(f"centroids must have shape [K, 2], got {pts.shape}")
     ax = plot_maze(maze, ax)
     palette = skill_colors(len(pts))
+    dead = {int(k) for k in dead_codes}
     for k, (x, y) in enumerate(pts):
-        ax.plot(x, y, "o", color=palette[k], markersize=markersize, markeredgecolor="black",
-                label=f"Code #{k}", zorder=5)
+        ax.plot(x, y, "o", color=palette[k], markersize=markersize, markeredgecolor="black", zorder=5,
+                markerfacecolor="none" if k in dead else palette[k],
+                label=f"Code #{k}" + (" (dead)" if k in dead else ""))
     if legend:
         ax.legend(loc="center left", bbox_to_anchor=(1.02, 0.5), fontsize=7, frameon=False)
     return ax

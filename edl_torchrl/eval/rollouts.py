@@ -280,7 +280,39 @@ def rollout_skills(
         raise ValueError(f"rollouts_per_skill must be a positive int, got {rollouts_per_skill!r}")
     if not isinstance(max_steps, int) or max_steps < 1:
         raise ValueError(f"max_steps must be a positive int, got {max_steps!r}")
+    skill_ids, skill_vectors = _resolve_skills(env, skill_ids, skill_vectors)
+    num_skills, num_rollouts = skill_ids.numel(), rollouts_per_skill
+    rollout_env = _build_env(env, num_skills * num_rollouts, max_steps, seed)
+    prior = _forced_prior(rollout_env, skill_ids, skill_vectors)
+    device = rollout_env.device
+    row_skills = skill_ids.to(device).repeat_interleave(num_rollouts)
+    reset_input = TensorDict({prior.start_skill_id_key: row_skills}, batch_size=[row_skills.numel()], device=device)
+    starts = _start_positions(start_state, rollout_env, num_skills, num_rollouts)
+    if starts is not None:
+        reset_input.set("start_state", starts)
+    fork_devices = [device] if device.type == "cuda" else []
+    with torch.random.fork_rng(devices=fork_devices, enabled=seed is not None):
+        if seed is not None:
+            torch.manual_seed(seed)
+        with torch.no_grad(), set_exploration_type(EXPLORATION_TYPES[exploration]):
+            td, data = _play(policy, rollout_env, prior, reset_input, row_skills, starts, skill_vectors, num_rollouts,
+                             max_steps)
+            returns = _returns(data, reward, rollout_env)
+    observations = data.get("observation")
+    positions = torch.cat([observations, data.get(("next", "observation"))[:, -1:]], dim=1)
+    positions = positions.reshape(num_skills, num_rollouts, max_steps + 1, -1)
+    vectors = td.get(prior.skill_key).reshape(num_skills, num_rollouts, -1)[:, 0]
+    return SkillRollouts(
+        positions=positions,
+        skill_ids=skill_ids.to(device),
+        returns=returns.reshape(num_skills, num_rollouts) if returns is not None else None,
+        skill_vectors=vectors,
+        data=data.reshape(num_skills, num_rollouts, max_steps) if keep_data else None,
+    )
 
+
+def _resolve_skills(env, skill_ids, skill_vectors) -> tuple[Tensor, Tensor | None]:
+    """The K skills to roll out (default: all skills of the template's prior) and optional vectors [K, D]."""
     # The number of rows depends on K, which a factory env only reveals once built: peek at the template.
     template_priors = find_transforms(env, SkillPrior) if isinstance(env, TransformedEnv) else None
     if skill_ids is None and skill_vectors is None:
@@ -296,14 +328,14 @@ def rollout_skills(
         if skill_ids is None:
             skill_ids = torch.zeros(skill_vectors.shape[0], dtype=torch.long)
     skill_ids = torch.as_tensor(skill_ids, dtype=torch.long).flatten()
-    num_skills, num_rollouts = skill_ids.numel(), rollouts_per_skill
-    if num_skills == 0:
+    if skill_ids.numel() == 0:
         raise ValueError("skill_ids is empty")
-    if skill_vectors is not None and skill_vectors.shape[0] != num_skills:
-        raise ValueError(f"skill_vectors has {skill_vectors.shape[0]} rows for {num_skills} skill_ids")
-    num_envs = num_skills * num_rollouts
+    if skill_vectors is not None and skill_vectors.shape[0] != skill_ids.numel():
+        raise ValueError(f"skill_vectors has {skill_vectors.shape[0]} rows for {skill_ids.numel()} skill_ids")
+    return skill_ids, skill_vectors
 
-    rollout_env = _build_env(env, num_envs, max_steps, seed)
+
+def _forced_prior(rollout_env, skill_ids: Tensor, skill_vectors: Tensor | None):
     priors = find_transforms(rollout_env, SkillPrior)
     if not priors:
         raise ValueError("the rollout env has no SkillPrior transform: skills cannot be forced")
@@ -312,51 +344,31 @@ def rollout_skills(
         raise ValueError(f"skill_ids must lie in [0, {prior.num_skills}), got {skill_ids.tolist()}")
     if skill_vectors is not None and skill_vectors.shape[1] != prior.skill_dim:
         raise ValueError(f"skill_vectors must have D={prior.skill_dim} columns, got {skill_vectors.shape[1]}")
+    return prior
 
-    device = rollout_env.device
-    row_skills = skill_ids.to(device).repeat_interleave(num_rollouts)
-    reset_input = TensorDict({prior.start_skill_id_key: row_skills}, batch_size=[num_envs], device=device)
-    starts = _start_positions(start_state, rollout_env, num_skills, num_rollouts)
-    if starts is not None:
-        reset_input.set("start_state", starts)
 
-    fork_devices = [device] if device.type == "cuda" else []
-    with torch.random.fork_rng(devices=fork_devices, enabled=seed is not None):
-        if seed is not None:
-            torch.manual_seed(seed)
-        with torch.no_grad(), set_exploration_type(EXPLORATION_TYPES[exploration]):
-            td = rollout_env.reset(reset_input)
-            if not torch.equal(td.get(prior.skill_id_key), row_skills):
-                raise RuntimeError("the env did not apply the forced skills (start_skill_id)")
-            if starts is not None and not torch.allclose(td.get("observation"), starts):
-                raise RuntimeError("the env ignored the 'start_state' reset input; declare it in its state spec")
-            if skill_vectors is not None:
-                td.set(prior.skill_key, skill_vectors.to(device).repeat_interleave(num_rollouts, dim=0))
-            data = rollout_env.rollout(
-                max_steps, policy, tensordict=td, auto_reset=False, break_when_any_done=False
-            )
-            done = data.get(("next", "done"))[:, :-1]
-            if done.any():
-                warnings.warn(
-                    "some episodes ended before max_steps; later positions of those rows follow a reset",
-                    RuntimeWarning, stacklevel=2,
-                )
-            returns = None
-            if reward is not None:
-                relabel = reward if isinstance(reward, IntrinsicReward) else IntrinsicReward(reward)
-                data = relabel(data)
-                returns = data.get(("next", "reward")).sum(dim=(-2, -1))
-            elif find_transforms(rollout_env, IntrinsicReward):
-                returns = data.get(("next", "reward")).sum(dim=(-2, -1))
+def _play(policy, rollout_env, prior, reset_input, row_skills, starts, skill_vectors, num_rollouts, max_steps):
+    """Reset with the forced skills (and starts), then one ``env.rollout``; returns (reset td, rollout data)."""
+    td = rollout_env.reset(reset_input)
+    if not torch.equal(td.get(prior.skill_id_key), row_skills):
+        raise RuntimeError("the env did not apply the forced skills (start_skill_id)")
+    if starts is not None and not torch.allclose(td.get("observation"), starts):
+        raise RuntimeError("the env ignored the 'start_state' reset input; declare it in its state spec")
+    if skill_vectors is not None:
+        td.set(prior.skill_key, skill_vectors.to(td.device).repeat_interleave(num_rollouts, dim=0))
+    data = rollout_env.rollout(max_steps, policy, tensordict=td, auto_reset=False, break_when_any_done=False)
+    if data.get(("next", "done"))[:, :-1].any():
+        warnings.warn("some episodes ended before max_steps; later positions of those rows follow a reset",
+                      RuntimeWarning, stacklevel=3)
+    return td, data
 
-    observations = data.get("observation")
-    positions = torch.cat([observations, data.get(("next", "observation"))[:, -1:]], dim=1)
-    positions = positions.reshape(num_skills, num_rollouts, max_steps + 1, -1)
-    vectors = td.get(prior.skill_key).reshape(num_skills, num_rollouts, -1)[:, 0]
-    return SkillRollouts(
-        positions=positions,
-        skill_ids=skill_ids.to(device),
-        returns=returns.reshape(num_skills, num_rollouts) if returns is not None else None,
-        skill_vectors=vectors,
-        data=data.reshape(num_skills, num_rollouts, max_steps) if keep_data else None,
-    )
+
+def _returns(data, reward, rollout_env) -> Tensor | None:
+    """Undiscounted intrinsic returns [B] (relabelled by ``reward``, or the env's IntrinsicReward), else None."""
+    if reward is not None:
+        relabel = reward if isinstance(reward, IntrinsicReward) else IntrinsicReward(reward)
+        data = relabel(data)
+        return data.get(("next", "reward")).sum(dim=(-2, -1))
+    if find_transforms(rollout_env, IntrinsicReward):
+        return data.get(("next", "reward")).sum(dim=(-2, -1))
+    return None

@@ -2,8 +2,6 @@
 from edl_torchrl.modules.actors import (
     ConcatMLP,
     RunningNormalizer,
-    TensorModule,
-    TensorValueOperator,
     make_beta_actor,
     make_value_critic,
 )
@@ -11,7 +9,13 @@ from edl_torchrl.modules.discriminators import GaussianSkillModel, SkillDiscrimi
 from edl_torchrl.modules.distributions import BetaConcentrations, ScaledBeta
 from edl_torchrl.modules.vqvae import VQVAE, DatasetNormalizer, VQVAEOutput
 from edl_torchrl.modules.sac import GaussianHead, SkillMixtureMLP, make_mixture_actor, make_q_critic, make_state_value
+from edl_torchrl.modules.specs import build_from_spec, build_spec, record_spec, register_builder
 from edl_torchrl.modules.vae import VAEDensity
+
+register_builder("make_beta_actor", make_beta_actor)
+register_builder("make_value_critic", make_value_critic)
+register_builder("SkillDiscriminator", SkillDiscriminator)
+register_builder("GaussianSkillModel", GaussianSkillModel)
 
 __all__ = [
     "BetaConcentrations",
@@ -20,8 +24,6 @@ __all__ = [
     "RunningNormalizer",
     "ScaledBeta",
     "SkillDiscriminator",
-    "TensorModule",
-    "TensorValueOperator",
     "make_beta_actor",
     "make_value_critic",
     "VQVAE",
@@ -33,4 +35,8 @@ __all__ = [
     "make_q_critic",
     "make_state_value",
     "VAEDensity",
+    "build_from_spec",
+    "build_spec",
+    "record_spec",
+    "register_builder",
 ]

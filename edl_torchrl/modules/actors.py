@@ -4,66 +4,30 @@
   ``("observation", "skill")`` (concentrations softplus + 1.05, §3.4);
 * :func:`make_value_critic`: a ``ValueOperator`` V(observation, skill[, antigoal]);
 * :class:`ConcatMLP`: concatenates its inputs, optionally normalises them (:class:`RunningNormalizer`, the
-  reference's running normaliser, §3.2), then applies a ``torchrl.modules.MLP``;
-* :class:`TensorModule` / :class:`TensorValueOperator`: ``TensorDictModule`` / ``ValueOperator`` that write
-  plain-tensor outputs directly (see :class:`DirectWriteMixin`); every builder here uses them.
+  reference's running normaliser, §3.2), then applies a ``torchrl.modules.MLP``.
+
+Both builders record their arguments as the module's ``build_spec`` (:mod:`edl_torchrl.modules.specs`), so a
+saved policy is rebuilt exactly.
 """
 from __future__ import annotations
 
 from typing import Sequence
 
 import torch
-from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.data import Bounded
 from torchrl.modules import MLP, ProbabilisticActor, ValueOperator
 
 from edl_torchrl.modules.distributions import BetaConcentrations, ScaledBeta
+from edl_torchrl.modules.specs import record_spec
 
 __all__ = [
     "RunningNormalizer",
     "ConcatMLP",
-    "DirectWriteMixin",
-    "TensorModule",
-    "TensorValueOperator",
     "make_beta_actor",
     "make_value_critic",
 ]
-
-
-class DirectWriteMixin:
-    """Write a ``TensorDictModule``'s plain-tensor outputs with ``set`` instead of ``set(TensorDict.from_any(.))``.
-
-    tensordict 0.14 passes every output through ``TensorDict.from_any``, which returns a plain tensor
-    unchanged but only after ``importlib.util.find_spec("pandas")`` (tens of µs per output on this CPU; the
-    actor runs once per env step and in every PPO minibatch, so this is ~10 % of a Sibling Rivalry
-    collection). Tensor outputs are written as they are (what ``from_any`` returns for them); anything else
-    takes the stock path.
-    """
-
-    def _write_to_tensordict(self, tensordict: TensorDictBase, tensors, tensordict_out=None, out_keys=None):
-        if not all(isinstance(t, torch.Tensor) for t in tensors):
-            return super()._write_to_tensordict(tensordict, tensors, tensordict_out, out_keys)
-        if out_keys is None:
-            out_keys = self.out_keys_source
-        if len(tensors) != len(out_keys):
-            raise RuntimeError(f"{type(self).__name__}: {len(tensors)} outputs for out_keys {list(out_keys)}")
-        if tensordict_out is None:
-            tensordict_out = tensordict if self.inplace is True else (
-                tensordict.empty() if self.inplace == "empty" else TensorDict())
-        for key, tensor in zip(out_keys, tensors):
-            if key != "_":
-                tensordict_out.set(key, tensor)
-        return tensordict_out
-
-
-class TensorModule(DirectWriteMixin, TensorDictModule):
-    """``TensorDictModule`` without the per-output ``from_any`` cost (:class:`DirectWriteMixin`)."""
-
-
-class TensorValueOperator(DirectWriteMixin, ValueOperator):
-    """TorchRL's ``ValueOperator`` without the per-output ``from_any`` cost (:class:`DirectWriteMixin`)."""
 
 
 class RunningNormalizer(nn.Module):
@@ -158,23 +122,28 @@ def make_beta_actor(
     The MLP maps ``cat(in_keys)`` (``obs_dim + skill_dim + extra_in_dim`` features) to 2·A values;
     alpha, beta = softplus(.) + ``concentration_offset``; the action is ScaledBeta on
     [``action_low``, ``action_high``], its summed log-prob stored under ``"action_log_prob"``.
-    At init alpha ≈ beta ≈ 1.74 and the action std ≈ 0.45 (§12).
+    At init alpha ≈ beta ≈ 1.74 and the action std ≈ 0.45 (§12). The arguments are recorded as the
+    actor's ``build_spec`` (see :mod:`edl_torchrl.modules.specs`).
     """
+    spec = dict(obs_dim=obs_dim, skill_dim=skill_dim, hidden=tuple(hidden), in_keys=tuple(in_keys),
+                action_dim=action_dim, action_low=action_low, action_high=action_high,
+                concentration_offset=concentration_offset, normalize_inputs=normalize_inputs,
+                extra_in_dim=extra_in_dim)
     in_dim = obs_dim + skill_dim + extra_in_dim
     net = _BetaParamsNet(
         ConcatMLP(in_dim, 2 * action_dim, hidden, normalize_inputs=normalize_inputs, device=device),
         BetaConcentrations(concentration_offset),
     )
-    module = TensorModule(net, in_keys=list(in_keys), out_keys=["concentration1", "concentration0"])
-    spec = Bounded(action_low, action_high, shape=(action_dim,), device=device)
-    return ProbabilisticActor(
+    module = TensorDictModule(net, in_keys=list(in_keys), out_keys=["concentration1", "concentration0"])
+    actor = ProbabilisticActor(
         module,
         in_keys=["concentration1", "concentration0"],
         distribution_class=ScaledBeta,
         distribution_kwargs={"low": action_low, "high": action_high},
         return_log_prob=True,
-        spec=spec,
+        spec=Bounded(action_low, action_high, shape=(action_dim,), device=device),
     )
+    return record_spec(actor, "make_beta_actor", **spec)
 
 
 class _BetaParamsNet(nn.Module):
@@ -195,7 +164,7 @@ def make_value_critic(
     device: torch.device | str | None = None,
 ) -> ValueOperator:
     """State-value critic V(cat(in_keys)) -> ``"state_value"`` (§3.6); add ``"antigoal"`` for Sibling Rivalry."""
-    return TensorValueOperator(
-        ConcatMLP(in_dim, 1, hidden, normalize_inputs=normalize_inputs, device=device),
-        in_keys=list(in_keys),
-    )
+    critic = ValueOperator(ConcatMLP(in_dim, 1, hidden, normalize_inputs=normalize_inputs, device=device),
+                           in_keys=list(in_keys))
+    return record_spec(critic, "make_value_critic", in_dim=in_dim, hidden=tuple(hidden), in_keys=tuple(in_keys),
+                       normalize_inputs=normalize_inputs)

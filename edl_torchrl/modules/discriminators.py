@@ -17,6 +17,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from edl_torchrl.modules.specs import record_spec
 from edl_torchrl.modules.actors import ConcatMLP, RunningNormalizer
 
 __all__ = ["SkillDiscriminator", "GaussianSkillModel"]
@@ -44,6 +45,8 @@ class SkillDiscriminator(nn.Module):
         super().__init__()
         if num_skills < 2:
             raise ValueError(f"a skill discriminator needs num_skills >= 2, got {num_skills}")
+        record_spec(self, "SkillDiscriminator", num_skills=num_skills, state_dim=state_dim, hidden=tuple(hidden),
+                    normalize_inputs=normalize_inputs)
         self.num_skills, self.state_dim = int(num_skills), int(state_dim)
         self.net = ConcatMLP(state_dim, num_skills, hidden, normalize_inputs=normalize_inputs, device=device)
 
@@ -84,6 +87,8 @@ class GaussianSkillModel(nn.Module):
         super().__init__()
         if num_skills < 2:
             raise ValueError(f"a skill model needs num_skills >= 2, got {num_skills}")
+        record_spec(self, "GaussianSkillModel", num_skills=num_skills, state_dim=state_dim, hidden=tuple(hidden),
+                    normalize_inputs=normalize_inputs)
         self.num_skills, self.state_dim = int(num_skills), int(state_dim)
         self.net = ConcatMLP(num_skills, state_dim, hidden, device=device)
         self.output_normalizer = RunningNormalizer(state_dim, device=device) if normalize_inputs else None

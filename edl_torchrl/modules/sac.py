@@ -24,8 +24,8 @@ import torch
 from torch import nn
 from torchrl.data import Bounded
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
+from tensordict.nn import TensorDictModule
 
-from edl_torchrl.modules.actors import TensorModule, TensorValueOperator
 
 __all__ = ["SkillMixtureMLP", "GaussianHead", "make_mixture_actor", "make_q_critic", "make_state_value"]
 
@@ -124,7 +124,7 @@ def make_mixture_actor(
     else:
         net = _SharedSkillMLP(obs_dim + num_skills, 2 * action_dim, hidden, device=device)
     spec = Bounded(action_low, action_high, shape=(action_dim,), device=device)
-    module = TensorModule(GaussianHead(net), in_keys=list(in_keys), out_keys=["loc", "scale"])
+    module = TensorDictModule(GaussianHead(net), in_keys=list(in_keys), out_keys=["loc", "scale"])
     return ProbabilisticActor(
         module,
         in_keys=["loc", "scale"],
@@ -151,7 +151,7 @@ def make_q_critic(
     """
     net = MLP(in_features=obs_dim + action_dim + num_skills, out_features=1, num_cells=list(hidden),
               activation_class=nn.ReLU, device=device)
-    return TensorValueOperator(net, in_keys=list(in_keys), out_keys=["state_action_value"])
+    return ValueOperator(net, in_keys=list(in_keys), out_keys=["state_action_value"])
 
 
 def make_state_value(
@@ -166,4 +166,4 @@ def make_state_value(
     value network, 6 → 128×3 → 1; ``SACLoss(value_network=...)`` adds its polyak target)."""
     net = MLP(in_features=obs_dim + num_skills, out_features=1, num_cells=list(hidden),
               activation_class=nn.ReLU, device=device)
-    return TensorValueOperator(net, in_keys=list(in_keys), out_keys=["state_value"])
+    return ValueOperator(net, in_keys=list(in_keys), out_keys=["state_value"])

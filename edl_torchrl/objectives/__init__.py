@@ -3,7 +3,6 @@ from edl_torchrl.objectives.mi import DiscriminatorLoss, SkillModelLoss
 from edl_torchrl.objectives.sibling_rivalry import SR_HIDDEN_SIZES, SiblingOutcome, SiblingRivalry, sibling_outcome
 from edl_torchrl.objectives.vqvae import VQVAELoss
 from edl_torchrl.objectives.smm import FusedSACLoss, VAELoss
-from edl_torchrl.objectives.ppo import FusedClipPPOLoss
 
 __all__ = [
     "DiscriminatorLoss",
@@ -15,5 +14,4 @@ __all__ = [
     "SR_HIDDEN_SIZES",
     "VAELoss",
     "FusedSACLoss",
-    "FusedClipPPOLoss",
 ]

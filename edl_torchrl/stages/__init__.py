@@ -1,21 +1,20 @@
 """Stages: plain functions taking components and a dataclass config, returning an artifact with save/load."""
 from edl_torchrl.stages.discovery import DiscoverArtifact, DiscoverConfig, FixedCentroids, as_states, discover
-from edl_torchrl.stages.exploration import (
-    SMMArtifact,
-    SMMConfig,
-    explore_oracle,
-    explore_random,
-    explore_smm,
-    load_states,
-    make_smm_replay_buffers,
-    save_states,
+from edl_torchrl.stages.exploration import check_memmap, explore_oracle, explore_random, load_states, save_states
+from edl_torchrl.stages.smm import SMMArtifact, SMMConfig, SMMLearner, explore_smm, make_smm_replay_buffers
+from edl_torchrl.stages.learn_components import (
+    AdvantageEstimator,
+    EpochRecorder,
+    LearnComponents,
+    PPOUpdater,
+    RewardModelTrainer,
 )
+from edl_torchrl.stages.runner import RunMismatchError, StageRunner
 from edl_torchrl.stages.learning import (
     BatchSource,
     CollectorSource,
     LearnConfig,
     LearnResult,
-    SkillEvaluator,
     learn,
     make_ppo_loss,
     sample_task_goals,
@@ -26,8 +25,14 @@ __all__ = [
     "CollectorSource",
     "LearnConfig",
     "LearnResult",
-    "SkillEvaluator",
+    "LearnComponents",
+    "AdvantageEstimator",
+    "EpochRecorder",
+    "PPOUpdater",
+    "RewardModelTrainer",
     "learn",
+    "RunMismatchError",
+    "StageRunner",
     "make_ppo_loss",
     "sample_task_goals",
     "DiscoverArtifact",
@@ -43,4 +48,6 @@ __all__ = [
     "load_states",
     "make_smm_replay_buffers",
     "save_states",
+    "check_memmap",
+    "SMMLearner",
 ]

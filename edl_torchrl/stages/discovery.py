@@ -23,6 +23,7 @@ import dataclasses
 import json
 import os
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,11 +35,11 @@ from torch import Tensor
 from edl_torchrl.modules.vqvae import VQVAE
 from edl_torchrl.objectives.vqvae import VQVAELoss
 from edl_torchrl.optim import make_adam
+from edl_torchrl.utils.checkpoint import CHECKPOINT_FILE, read_torch_file
 
 __all__ = ["DiscoverConfig", "DiscoverArtifact", "FixedCentroids", "discover", "as_states"]
 
 ARTIFACT_NAME = "vqvae.pt"
-CHECKPOINT_NAME = "discover_checkpoint.pt"
 LOSS_CURVE_NAME = "loss.json"
 
 
@@ -177,11 +178,10 @@ class DiscoverArtifact:
         path = Path(path)
         if path.is_dir():
             path = path / ARTIFACT_NAME
-        if not path.exists():
-            raise FileNotFoundError(f"no discover artifact at {path}")
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-        if payload.get("format") != "edl_torchrl.discover/1":
-            raise ValueError(f"{path} is not a discover artifact (written by DiscoverArtifact.save)")
+        payload = read_torch_file(path, what="a discover artifact (vqvae.pt)", map_location="cpu",
+                                  recover=f"delete {path.parent} to refit the VQ-VAE")
+        if not isinstance(payload, dict) or payload.get("format") != "edl_torchrl.discover/1":
+            raise ValueError(f"{path} is not a discover artifact (written by DiscoverArtifact.save); delete it to refit")
         vqvae = VQVAE(**payload["model_config"], device=device)
         vqvae.load_state_dict(payload["state_dict"])
         vqvae.eval().requires_grad_(False)
@@ -380,7 +380,7 @@ def _save_figures(artifact: DiscoverArtifact, states: Tensor, maze, run_dir: Pat
 
     vqvae = artifact.vqvae
     centroids = artifact.centroids().cpu()
-    save_figure(plot_centroids(maze, centroids), run_dir / "centroids.png")
+    save_figure(plot_centroids(maze, centroids, dead_codes=artifact.dead_codes), run_dir / "centroids.png")
     generator = torch.Generator().manual_seed(seed)
     save_figure(
         plot_partition(
@@ -409,49 +409,66 @@ def discover(
         states: the training states.
         config: fit settings (default: the reference's).
         run_dir: folder for ``vqvae.pt``, ``loss.json``, ``summary.json``, figures and the resume checkpoint.
-            An existing finished artifact there is returned as is.
+            A finished artifact there is returned as is when it was fitted with the same config and seed;
+            one of another config or seed is refused (a ``ValueError`` naming the differences).
         device: where to train.
         seed: seeds the initialisation and the minibatch sampler (a private ``torch.Generator``).
         maze: when given with ``run_dir``, figures of the centroids and of the code partition are saved.
-        progress: show a progress line.
+        progress: show a progress bar.
     """
     config = config or DiscoverConfig()
     if config.num_iterations < 1 or config.batch_size < 1:
         raise ValueError("num_iterations and batch_size must be >= 1")
     run_path = Path(run_dir) if run_dir is not None else None
     if run_path is not None and (run_path / ARTIFACT_NAME).exists():
-        artifact = DiscoverArtifact.load(run_path / ARTIFACT_NAME, device=device)
-        if artifact.config != config or artifact.seed != int(seed):
-            import warnings
-
-            warnings.warn(
-                f"reusing the finished VQ-VAE in {run_path} (seed {artifact.seed}, {artifact.config}), which differs "
-                f"from the requested seed {seed} / config {config}; delete {run_path / ARTIFACT_NAME} to refit",
-                stacklevel=2,
-            )
-        return artifact
-
+        return _finished_artifact(run_path / ARTIFACT_NAME, config, seed, device)
     data = as_states(states).to(device)
-    generator = torch.Generator(device=data.device).manual_seed(int(seed))
-    vqvae = VQVAE(
-        state_dim=data.shape[-1],
-        codebook_size=config.codebook_size,
-        code_size=config.code_size,
-        hidden_sizes=config.hidden_sizes,
-        normalize_inputs=config.normalize_inputs,
-        device=data.device,
-        generator=generator,
-    ).fit_normalizer(data)
+    checkpoint = run_path / CHECKPOINT_FILE if run_path is not None else None
+    vqvae, losses, wall_time = _fit(data, config, int(seed), checkpoint, progress)
+    usage = vqvae.code_usage(data).cpu().tolist()
+    artifact = DiscoverArtifact(vqvae=vqvae, loss_curve=losses.cpu().tolist(), code_usage=usage, config=config,
+                                wall_time_s=wall_time, seed=int(seed), extras={"num_states": data.shape[0]})
+    if artifact.dead_codes:
+        warnings.warn(f"VQ-VAE finished with dead codes {artifact.dead_codes} (usage {usage}); their skills get no "
+                      "probability under DiscoverArtifact.skill_probs(). Set DiscoverConfig.restart_dead_codes=True "
+                      "to restart them.", stacklevel=2)
+    if run_path is not None:
+        _write_outputs(artifact, data, maze, run_path, int(seed))
+        if checkpoint.exists():
+            checkpoint.unlink()
+    return artifact
+
+
+def _finished_artifact(path: Path, config: DiscoverConfig, seed: int, device) -> DiscoverArtifact:
+    """The artifact at ``path`` if it was fitted with ``config`` and ``seed``; else a ValueError."""
+    artifact = DiscoverArtifact.load(path, device=device)
+    differences = {name: (getattr(artifact.config, name), getattr(config, name))
+                   for name in (f.name for f in dataclasses.fields(DiscoverConfig))
+                   if getattr(artifact.config, name) != getattr(config, name)}
+    if artifact.seed != int(seed):
+        differences["seed"] = (artifact.seed, int(seed))
+    if differences:
+        listed = ", ".join(f"{name} {old!r} -> {new!r}" for name, (old, new) in differences.items())
+        raise ValueError(f"{path} holds a VQ-VAE fitted with other settings ({listed}); delete {path.parent} to "
+                         "refit it, or use a new output directory")
+    return artifact
+
+
+def _fit(data: Tensor, config: DiscoverConfig, seed: int, checkpoint: Path | None, progress: bool):
+    """The Adam loop (resuming from ``checkpoint``): returns (vqvae in eval mode, losses, wall seconds)."""
+    from tqdm.auto import tqdm
+
+    from edl_torchrl.utils.checkpoint import load_checkpoint, save_checkpoint
+
+    generator = torch.Generator(device=data.device).manual_seed(seed)
+    vqvae = VQVAE(state_dim=data.shape[-1], codebook_size=config.codebook_size, code_size=config.code_size,
+                  hidden_sizes=config.hidden_sizes, normalize_inputs=config.normalize_inputs, device=data.device,
+                  generator=generator).fit_normalizer(data)
     loss_module = VQVAELoss(vqvae, beta=config.beta)
     # plain torch Adam, as the original's VQ-VAE script (its RL learners use the eps-hat form)
     optimizer = make_adam(vqvae.parameters(), lr=config.lr, eps=config.adam_eps, form="torch")
-    losses = torch.empty(config.num_iterations, device=data.device)
-    start, wall_time = 0, 0.0
-
-    checkpoint = run_path / CHECKPOINT_NAME if run_path is not None else None
+    losses, start, wall_time = torch.empty(config.num_iterations, device=data.device), 0, 0.0
     if checkpoint is not None and checkpoint.exists():
-        from edl_torchrl.utils.checkpoint import load_checkpoint
-
         stored = load_checkpoint(checkpoint, model=vqvae, optimizer=optimizer, generator=generator)
         start, wall_time = int(stored["iteration"]), float(stored["wall_time_s"])
         losses[:start] = stored["losses"].to(data.device)
@@ -461,16 +478,12 @@ def discover(
         return reconstruction + codebook + commitment
 
     step_loss = torch.compile(total_loss) if config.compile else total_loss
-    bar = None
-    if progress:
-        from edl_torchrl.utils.progress import Progress
-
-        bar = Progress(config.num_iterations, unit="it", desc="discover", initial=start)
-    num_states = data.shape[0]
+    bar = tqdm(total=config.num_iterations, initial=start, unit="it", desc="discover", disable=not progress,
+               dynamic_ncols=True)
     tic = time.perf_counter()
     vqvae.train()
     for it in range(start, config.num_iterations):
-        index = torch.randint(0, num_states, (config.batch_size,), generator=generator, device=data.device)
+        index = torch.randint(0, data.shape[0], (config.batch_size,), generator=generator, device=data.device)
         loss = step_loss(data[index])
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -479,44 +492,25 @@ def discover(
         done = it + 1
         if config.restart_dead_codes and done % config.restart_every == 0:
             vqvae.restart_dead_codes(data, generator=generator)
-        if bar is not None and done % 100 == 0:
-            bar.update(100, loss=f"{losses[it].item():.3f}")
+        if done % 100 == 0:
+            bar.update(100)
+            if progress:
+                bar.set_postfix(loss=f"{losses[it].item():.3f}")
         if checkpoint is not None and done % config.checkpoint_every == 0 and done < config.num_iterations:
-            from edl_torchrl.utils.checkpoint import save_checkpoint
-
-            save_checkpoint(
-                checkpoint, global_rng=False, model=vqvae, optimizer=optimizer, generator=generator,
-                iteration=done, wall_time_s=wall_time + time.perf_counter() - tic, losses=losses[:done].cpu(),
-            )
-    wall_time += time.perf_counter() - tic
-    if bar is not None:
-        bar.close()
+            save_checkpoint(checkpoint, global_rng=False, model=vqvae, optimizer=optimizer, generator=generator,
+                            iteration=done, wall_time_s=wall_time + time.perf_counter() - tic, losses=losses[:done].cpu())
+    bar.close()
     vqvae.eval()
     vqvae.requires_grad_(False)
+    return vqvae, losses, wall_time + time.perf_counter() - tic
 
-    usage = vqvae.code_usage(data).cpu().tolist()
-    artifact = DiscoverArtifact(
-        vqvae=vqvae, loss_curve=losses.cpu().tolist(), code_usage=usage, config=config,
-        wall_time_s=wall_time, seed=int(seed), extras={"num_states": num_states},
-    )
-    if artifact.dead_codes:
-        import warnings
 
-        warnings.warn(
-            f"VQ-VAE finished with dead codes {artifact.dead_codes} (usage {usage}); their skills get no "
-            "probability under DiscoverArtifact.skill_probs(). Set DiscoverConfig.restart_dead_codes=True to "
-            "restart them.",
-            stacklevel=2,
-        )
-    if run_path is not None:
-        from edl_torchrl.utils.run import write_json_atomic
+def _write_outputs(artifact: DiscoverArtifact, data: Tensor, maze, run_path: Path, seed: int) -> None:
+    from edl_torchrl.utils.run import write_json_atomic
 
-        run_path.mkdir(parents=True, exist_ok=True)
-        write_json_atomic(run_path / LOSS_CURVE_NAME, {"loss": [round(v, 5) for v in artifact.loss_curve]})
-        write_json_atomic(run_path / "summary.json", artifact.summary())
-        if maze is not None:
-            _save_figures(artifact, data, maze, run_path, seed)
-        artifact.save(run_path / ARTIFACT_NAME)
-        if checkpoint.exists():
-            checkpoint.unlink()
-    return artifact
+    run_path.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(run_path / LOSS_CURVE_NAME, {"loss": [round(v, 5) for v in artifact.loss_curve]})
+    write_json_atomic(run_path / "summary.json", artifact.summary())
+    if maze is not None:
+        _save_figures(artifact, data, maze, run_path, seed)
+    artifact.save(run_path / ARTIFACT_NAME)

@@ -5,9 +5,8 @@ Two explorers feed the VQ-VAE (docs/reference.md §1, §2.4, §4.3):
 * ``explore_oracle``: states drawn uniformly over the maze's free space (the reference's
   ``Maze.sample()``), optionally restricted by a user prior through rejection sampling
   (``train_vqvae.sample_dataset(condition_fn=...)``).
-* ``explore_smm``: State Marginal Matching with a mixture of skill-conditioned SAC policies; its replay
-  buffer's next states are the data set (snapshots every 5 epochs, selectable by epoch: the tree maze's
-  VQ-VAE uses epoch 5). ``SMMConfig`` holds the reference's settings (``SMMConfig.for_maze("tree")``).
+* ``explore_smm`` (:mod:`edl_torchrl.stages.smm`): State Marginal Matching with a mixture of
+  skill-conditioned SAC policies; its replay buffer's next states are the data set.
 * ``explore_random``: a uniformly random policy's states, the baseline SMM is compared with.
 
 Both return / store a ``TensorDict`` of batch ``[N]`` holding ``"observation"`` ``[N, 2]``, saved on disk as
@@ -15,21 +14,13 @@ a TensorDict memmap (``save_states`` / ``load_states``), which the discover stag
 """
 from __future__ import annotations
 
-import dataclasses
-import json
-import time
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Callable
 
 import torch
 from tensordict import TensorDict
 
-from edl_torchrl.objectives.smm import ACTOR_Q
-from edl_torchrl.optim import ADAM_FORMS, make_adam
-
-__all__ = ["explore_oracle", "explore_random", "save_states", "load_states", "SMMConfig", "SMMArtifact",
-           "explore_smm", "make_smm_replay_buffers"]
+__all__ = ["check_memmap", "explore_oracle", "explore_random", "load_states", "save_states"]
 
 
 def explore_oracle(
@@ -83,313 +74,41 @@ def save_states(states: TensorDict, path: str | Path) -> Path:
 
 
 def load_states(path: str | Path, device: torch.device | str = "cpu") -> TensorDict:
-    """Load a states artifact written by ``save_states`` (or any TensorDict memmap) into memory."""
+    """Load a states artifact written by ``save_states`` (or any TensorDict memmap) into memory, after
+    checking every memmap file against the shape its ``meta.json`` records (a truncated file would
+    otherwise read as zeros)."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"no states artifact at {path}")
+    check_memmap(path)
     return TensorDict.load_memmap(path).to(device).clone()
 
 
-# --------------------------------------------------------------------------------------------------------
-# State Marginal Matching (docs/reference.md §4.3, §6, §8.2)
-# --------------------------------------------------------------------------------------------------------
-_REWARD_MODES = ("recompute", "frozen")
-_SAC_LOSSES = ("fused", "torchrl")
-_MAZE_DEFAULTS = {  # the reference's examples/{square,tree}_maze/smm.json
-    "square": {"alpha": 1.0, "nu_density": 0.05, "states_epoch": 50},
-    "tree": {"alpha": 0.1, "nu_density": 1.0, "states_epoch": 5},
-}
-_MAZE_ALIASES = {"square_a": "square", "square_tree": "tree"}
+def check_memmap(path: Path) -> None:
+    """Raise ``CorruptFileError`` naming the file when a TensorDict memmap's files do not match ``meta.json``."""
+    import json
 
+    from edl_torchrl.utils.run import CorruptFileError
 
-@dataclass
-class SMMConfig:
-    """SMM explore-stage settings; defaults are the reference's square-maze ``smm.json`` (§8.2).
-
-    Sources: ``smm.json`` / ``OffPolicyManager`` (budget, batch, learning rates, warm-up, polyak, alpha,
-    reward weights), ``VAEDensity`` (code size, beta), ``create_nn`` with ``num_layers`` unset (3 hidden
-    layers; paper Table 4 says 2: ``hidden=(128, 128)``), ``SharedAdam`` (eps 1e-3, §3.7).
-    Use :meth:`for_maze` for the tree maze's values (alpha 0.1, nu_density 1, states from epoch 5).
-    """
-
-    num_skills: int = 4                      # mixture size (Table 4)
-    epochs: int = 50                         # --dur 50
-    steps_per_epoch: int = 1000              # cycles_per_epoch x env_steps_per_cycle
-    warmup_steps: int = 1000                 # min_buffer_size: no update before the buffer holds this many
-    batch_size: int = 128
-    updates_per_step: int = 1                # gradient_steps_per_cycle: 1 aux + 1 SAC update per env step
-    num_envs: int = 10                       # envs stepped together; each batch of N steps is followed by
-    #                                          N * updates_per_step updates (1 = the reference's schedule;
-    #                                          10 cuts the Collector overhead 10x, one update per step on average)
-    max_episode_steps: int = 50
-    alpha: float = 1.0                       # fixed SAC temperature (square 1, tree 0.1)
-    gamma: float = 0.99
-    tau: float = 0.005                       # polyak 0.995
-    lr: float = 1e-3                         # policy and critics (one Adam, as the reference)
-    discriminator_lr: float = 1e-3           # aux optimizer default
-    density_lr: float = 1e-2                 # density_params.learning_rate
-    adam_eps: float = 1e-3                   # the original code's eps; 1e-8 for PyTorch's default
-    adam: str = "original"                   # SAC and aux optimisers: eps before bias correction, as the
-    #                                          original code ("torch": torch.optim.Adam's form)
-    hidden: tuple[int, ...] = (128, 128, 128)
-    separate_policies: bool = True           # K stacked policies (SMM's mixture); False: one conditioned net
-    nu_discriminator: float = 1.0            # im_params.nu
-    nu_density: float = 0.05                 # density_params.nu (square 0.05, tree 1)
-    vae_beta: float = 0.5
-    vae_code_size: int = 64
-    discriminator_coeff: float = 1.0         # im_params.lambda
-    density_coeff: float = 1.0               # density_params.lambda
-    reward_mode: str = "recompute"           # "recompute": at sample time with the current models;
-    #                                          "frozen": once at collection (the reference, §11.9)
-    qvalue_loss: str = "l2"                  # the reference's squared error
-    sac_loss: str = "fused"                  # "fused": FusedSACLoss (SACLoss's maths in fused tensor ops,
-    #                                          ~3x faster on CPU); "torchrl": torchrl.objectives.SACLoss
-    actor_q: str = "min"                     # actor loss on min(Q1, Q2) (SAC v2) or "first": Q1 only (the
-    #                                          reference, §6; needs sac_loss="fused")
-    value_network: bool = False              # True: SAC v1 as the reference (§6): a V(s, z) network and its
-    #                                          polyak target give the Q target; needs sac_loss="torchrl"
-    save_states_every: int = 5               # save_buffer_freq
-    states_epoch: int | None = None          # which saved buffer the Discover stage reads (None: last)
-
-    def __post_init__(self) -> None:
-        if self.reward_mode not in _REWARD_MODES:
-            raise ValueError(f"reward_mode must be one of {_REWARD_MODES}, got {self.reward_mode!r}")
-        if self.adam not in ADAM_FORMS:
-            raise ValueError(f"adam must be one of {ADAM_FORMS}, got {self.adam!r}")
-        if self.sac_loss not in _SAC_LOSSES:
-            raise ValueError(f"sac_loss must be one of {_SAC_LOSSES}, got {self.sac_loss!r}")
-        if self.actor_q not in ACTOR_Q:
-            raise ValueError(f"actor_q must be one of {ACTOR_Q}, got {self.actor_q!r}")
-        if self.actor_q == "first" and self.sac_loss != "fused":
-            raise ValueError("actor_q='first' (the reference's Q1-only actor loss) needs sac_loss='fused'")
-        if self.value_network and self.sac_loss != "torchrl":
-            raise ValueError("value_network=True (SAC v1, the reference's V network) needs sac_loss='torchrl'")
-        for name in ("num_skills", "epochs", "steps_per_epoch", "batch_size", "num_envs", "max_episode_steps"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.num_skills < 2:
-            raise ValueError(f"num_skills must be >= 2, got {self.num_skills}")
-        if self.steps_per_epoch % self.num_envs:
-            raise ValueError(f"steps_per_epoch ({self.steps_per_epoch}) must be a multiple of num_envs ({self.num_envs})")
-        if self.save_states_every < 1:
-            raise ValueError(f"save_states_every must be >= 1, got {self.save_states_every}")
-        self.hidden = tuple(int(h) for h in self.hidden)
-
-    @classmethod
-    def for_maze(cls, maze: str, **overrides: Any) -> "SMMConfig":
-        """The reference's settings for ``maze`` ("square" or "tree"; other mazes get the square values)."""
-        key = _MAZE_ALIASES.get(maze, maze)
-        values = dict(_MAZE_DEFAULTS.get(key, _MAZE_DEFAULTS["square"]))
-        if key != "tree":
-            values["states_epoch"] = None
-        values.update(overrides)
-        return cls(**values)
-
-    @property
-    def total_steps(self) -> int:
-        return self.epochs * self.steps_per_epoch
-
-
-@dataclass
-class SMMArtifact:
-    """The explore stage's output: state-buffer snapshots by epoch, per-epoch metrics and the trained modules.
-
-    ``states(epoch)`` returns the snapshot (``TensorDict`` with ``"observation"`` = the buffer's next states
-    s′ and ``"skill_id"``) saved at ``epoch`` (a multiple of ``save_states_every``, or the last epoch);
-    ``epoch=None`` uses ``config.states_epoch`` and else the last one. ``states_path(epoch)`` is the memmap
-    folder (run directory given), which the Discover stage also accepts.
-    """
-
-    config: SMMConfig
-    metrics: list[dict] = field(default_factory=list)
-    snapshots: dict[int, Any] = field(default_factory=dict)   # epoch -> Path (on disk) or TensorDict
-    actor: Any = None            # the mixture policy (ProbabilisticActor); critics live in the checkpoint
-    discriminator: Any = None
-    density: Any = None
-    run_dir: Path | None = None
-
-    def _epoch(self, epoch: int | None) -> int:
-        if not self.snapshots:
-            raise ValueError("this SMM run saved no state buffer yet")
-        if epoch is None:
-            epoch = self.config.states_epoch if self.config.states_epoch in self.snapshots else max(self.snapshots)
-        if epoch not in self.snapshots:
-            raise ValueError(f"no state buffer saved at epoch {epoch}; saved epochs: {sorted(self.snapshots)}")
-        return epoch
-
-    def states(self, epoch: int | None = None, device: torch.device | str = "cpu") -> TensorDict:
-        snapshot = self.snapshots[self._epoch(epoch)]
-        return load_states(snapshot, device) if isinstance(snapshot, (str, Path)) else snapshot.to(device)
-
-    def states_path(self, epoch: int | None = None) -> Path:
-        snapshot = self.snapshots[self._epoch(epoch)]
-        if not isinstance(snapshot, (str, Path)):
-            raise ValueError("states were kept in memory (no run_dir); call save(path) first")
-        return Path(snapshot)
-
-    def save(self, path: str | Path) -> Path:
-        """Write config, metrics, snapshots and module weights under ``path`` (a folder)."""
-        path = Path(path)
-        path.mkdir(parents=True, exist_ok=True)
-        index = {}
-        for epoch in sorted(self.snapshots):
-            target = path / "states" / f"epoch_{epoch:04d}"
-            snapshot = self.snapshots[epoch]
-            if not (isinstance(snapshot, (str, Path)) and Path(snapshot).resolve() == target.resolve()):
-                save_states(self.states(epoch), target)
-            index[str(epoch)] = str(target.relative_to(path))
-        modules = {name: getattr(self, name).state_dict() for name in ("actor", "discriminator", "density")
-                   if getattr(self, name) is not None}
-        torch.save(modules, path / "smm_modules.pt")
-        with open(path / "smm_artifact.json", "w") as f:
-            json.dump({"config": dataclasses.asdict(self.config), "metrics": self.metrics, "states": index}, f, indent=1)
-        return path
-
-    @classmethod
-    def load(cls, path: str | Path, device: torch.device | str = "cpu", load_modules: bool = True) -> "SMMArtifact":
-        """Read an artifact written by :meth:`save` (or a run directory of :func:`explore_smm`)."""
-        path = Path(path)
-        with open(path / "smm_artifact.json") as f:
-            data = json.load(f)
-        config = SMMConfig(**data["config"])
-        artifact = cls(config=config, metrics=data["metrics"],
-                       snapshots={int(e): path / p for e, p in data["states"].items()}, run_dir=path)
-        if load_modules and (path / "smm_modules.pt").exists():
-            modules = _build_smm_modules(config, device)
-            stored = torch.load(path / "smm_modules.pt", map_location=device, weights_only=True)
-            for name, state in stored.items():
-                modules[name].load_state_dict(state)
-                setattr(artifact, name, modules[name])
-        return artifact
-
-
-def _build_smm_modules(config: SMMConfig, device) -> dict[str, torch.nn.Module]:
-    from edl_torchrl.modules.discriminators import SkillDiscriminator
-    from edl_torchrl.modules.sac import make_mixture_actor, make_q_critic, make_state_value
-    from edl_torchrl.modules.vae import VAEDensity
-
-    K = config.num_skills
-    modules = {
-        "actor": make_mixture_actor(K, hidden=config.hidden, separate_policies=config.separate_policies, device=device),
-        "qvalue": make_q_critic(K, hidden=config.hidden, device=device),
-        "discriminator": SkillDiscriminator(K, hidden=config.hidden, device=device),
-        "density": VAEDensity(2 + K, code_size=config.vae_code_size, hidden=config.hidden, device=device),
-    }
-    if config.value_network:
-        modules["value"] = make_state_value(K, hidden=config.hidden, device=device)
-    return modules
-
-
-_STORED_KEYS = ("observation", "skill", "skill_id", "action",
-                ("next", "observation"), ("next", "skill"), ("next", "skill_id"),
-                ("next", "reward"), ("next", "done"), ("next", "terminated"), ("next", "truncated"))
-
-
-class _SMMLearner(torch.nn.Module):
-    """The update side of SMM: models, losses, optimizers and one cycle's updates (aux + SAC)."""
-
-    def __init__(self, config: SMMConfig, device) -> None:
-        super().__init__()
-        from torchrl.objectives import SACLoss, SoftUpdate
-
-        from edl_torchrl.objectives.mi import DiscriminatorLoss
-        from edl_torchrl.objectives.smm import FusedSACLoss, VAELoss
-        from edl_torchrl.rewards.smm import SMMReward
-
-        self.config = config
-        modules = _build_smm_modules(config, device)
-        self.actor = modules["actor"]
-        # SACLoss keeps its own (expanded, twin) copies of the critic's parameters: the trained critics are
-        # ``sac_loss.qvalue_network_params``, not this template module's weights
-        qvalue_template = modules["qvalue"]
-        self.discriminator, self.density = modules["discriminator"], modules["density"]
-        self.reward = SMMReward(self.discriminator, self.density, config.num_skills,
-                                nu_discriminator=config.nu_discriminator, nu_density=config.nu_density)
-        # TorchRL's SAC v2 (twin Q, no V network), fixed temperature. See explore_smm's docstring for how it
-        # differs from the reference's V-network SAC.
-        loss_class, extra = (FusedSACLoss, {"actor_q": config.actor_q}) if config.sac_loss == "fused" else (SACLoss, {})
-        if config.value_network:  # SAC v1: Q target from V_targ(s', z), V regressed on min Q - alpha log pi
-            extra["value_network"] = modules["value"]
-        self.sac_loss = loss_class(self.actor, qvalue_template, num_qvalue_nets=2, alpha_init=config.alpha,
-                                fixed_alpha=True, loss_function=config.qvalue_loss, delay_qvalue=True, **extra)
-        self.sac_loss.make_value_estimator(gamma=config.gamma)
-        _ = self.sac_loss.target_entropy  # registers its lazily created buffer, so state_dicts always match
-        self.target_updater = SoftUpdate(self.sac_loss, tau=config.tau)
-        self.discriminator_loss = DiscriminatorLoss(self.discriminator, coeff=config.discriminator_coeff)
-        self.vae_loss = VAELoss(self.density, beta=config.vae_beta, coeff=config.density_coeff)
-        sac_params = [p for p in self.sac_loss.parameters() if p.requires_grad]
-        self.sac_optim = make_adam(sac_params, lr=config.lr, eps=config.adam_eps, form=config.adam)
-        self.aux_optim = make_adam(
-            [{"params": list(self.discriminator.parameters()), "lr": config.discriminator_lr},
-             {"params": list(self.density.parameters()), "lr": config.density_lr}],
-            lr=config.discriminator_lr, eps=config.adam_eps, form=config.adam)
-        self._stats: dict[str, torch.Tensor] = {}
-        self._count = 0
-
-    def aux_update(self, batch: TensorDict) -> None:
-        """One step of the discriminator (cross-entropy) and the VAE (beta-VAE loss), one aux optimizer."""
-        disc = self.discriminator_loss(batch)
-        vae = self.vae_loss(batch)
-        loss = disc["loss_discriminator"] + vae["loss_vae"]
-        self.aux_optim.zero_grad(set_to_none=True)
-        loss.backward()
-        self.aux_optim.step()
-        self._accumulate(loss_discriminator=disc["loss_discriminator"], discriminator_accuracy=disc["accuracy"],
-                         loss_vae=vae["loss_vae"], vae_reconstruction=vae["reconstruction"], vae_kl=vae["kl"])
-
-    def sac_update(self, batch: TensorDict) -> None:
-        """One SACLoss step (actor + twin critics, one optimizer) and a soft target update."""
-        out = self.sac_loss(batch)
-        loss = out["loss_actor"] + out["loss_qvalue"]
-        extra = {}
-        if "loss_value" in out.keys():  # SAC v1 (value_network=True): the reference sums all three
-            loss = loss + out["loss_value"]
-            extra["loss_value"] = out["loss_value"]
-        self.sac_optim.zero_grad(set_to_none=True)
-        loss.backward()
-        self.sac_optim.step()
-        self.target_updater.step()
-        self._accumulate(loss_actor=out["loss_actor"], loss_qvalue=out["loss_qvalue"], entropy=out["entropy"],
-                         reward=batch.get(("next", "reward")).mean(), **extra)
-        self._count += 1
-
-    def _accumulate(self, **values: torch.Tensor) -> None:
-        for name, value in values.items():
-            value = value.detach()
-            self._stats[name] = self._stats[name] + value if name in self._stats else value
-
-    def pop_stats(self) -> dict[str, float]:
-        """Means over the updates since the last call (one sync per epoch)."""
-        count = max(self._count, 1)
-        stats = {name: float(value) / count for name, value in self._stats.items()}
-        stats["updates"] = self._count
-        self._stats, self._count = {}, 0
-        return stats
-
-
-def make_smm_replay_buffers(reward, capacity: int, batch_size: int = 128, reward_mode: str = "recompute",
-                            device: torch.device | str = "cpu"):
-    """The SMM replay buffers: ``(sac_replay, aux_replay)``, two TorchRL buffers over one ``LazyTensorStorage``.
-
-    ``sac_replay`` samples SAC minibatches; with ``reward_mode="recompute"`` its ``IntrinsicReward(reward)``
-    transform writes ``("next", "reward")`` on every sample with the reward models as they are at that
-    moment (the storage is never modified). With ``"frozen"`` it returns the stored rewards, which the
-    caller computes once at collection (the reference, §11.9). ``aux_replay`` samples the discriminator /
-    VAE minibatches from the same storage without computing rewards. Sampling is uniform with replacement
-    (the reference draws each minibatch without replacement; indistinguishable at these buffer sizes).
-    """
-    from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
-
-    from edl_torchrl.transforms import IntrinsicReward
-
-    if reward_mode not in _REWARD_MODES:
-        raise ValueError(f"reward_mode must be one of {_REWARD_MODES}, got {reward_mode!r}")
-    storage = LazyTensorStorage(capacity, device=device)
-    transform = IntrinsicReward(reward, extrinsic_key=None) if reward_mode == "recompute" else None
-    sac_replay = TensorDictReplayBuffer(storage=storage, sampler=RandomSampler(), batch_size=batch_size,
-                                        transform=transform)
-    aux_replay = TensorDictReplayBuffer(storage=storage, sampler=RandomSampler(), batch_size=batch_size)
-    return sac_replay, aux_replay
+    meta_file = path / "meta.json"
+    recover = f"delete {path} to recompute it (the stage that wrote it runs again), or use another --out"
+    try:
+        meta = json.loads(meta_file.read_text())
+    except FileNotFoundError:
+        raise CorruptFileError(f"{path} is not a TensorDict memmap (no meta.json); {recover}") from None
+    except json.JSONDecodeError as err:
+        raise CorruptFileError(f"{meta_file} is not valid JSON ({err}); {recover}") from None
+    for key, entry in meta.items():
+        if isinstance(entry, dict) and "shape" in entry and "dtype" in entry:
+            file = path / f"{key}.memmap"
+            itemsize = torch.empty((), dtype=getattr(torch, entry["dtype"].replace("torch.", ""))).element_size()
+            expected = itemsize * int(torch.Size(entry["shape"]).numel())
+            size = file.stat().st_size if file.exists() else -1
+            if size != expected:
+                raise CorruptFileError(f"{file} holds {max(size, 0)} bytes, but {meta_file} records {entry['shape']} "
+                                       f"{entry['dtype']} ({expected} bytes): the file is truncated or foreign; {recover}")
+        elif isinstance(entry, dict) and (path / key / "meta.json").exists():
+            check_memmap(path / key)
 
 
 def explore_random(maze, num_steps: int, num_envs: int | None = None, max_episode_steps: int = 50,
@@ -423,190 +142,3 @@ def explore_random(maze, num_steps: int, num_envs: int | None = None, max_episod
         states.append(rollout.get(("next", "observation")).reshape(-1, 2))
     observation = torch.cat(states)
     return TensorDict(observation=observation, batch_size=[observation.shape[0]], device=env.device)
-
-
-def _make_smm_env(maze, config: SMMConfig, device, seed: int):
-    from torchrl.envs import TransformedEnv
-
-    from edl_torchrl.envs import PointMazeEnv
-    from edl_torchrl.transforms import SkillPrior
-
-    base = PointMazeEnv(maze, num_envs=config.num_envs, max_steps=config.max_episode_steps, device=device, seed=seed)
-    return TransformedEnv(base, SkillPrior(config.num_skills, seed=seed + 1, device=device))
-
-
-def _buffer_states(storage_td: TensorDict) -> TensorDict:
-    """The states artifact of a buffer: next states s' (the reference's VQ-VAE data) and their skills."""
-    return TensorDict(observation=storage_td.get(("next", "observation")).clone(),
-                      skill_id=storage_td.get("skill_id").clone(), batch_size=storage_td.batch_size[:1])
-
-
-def explore_smm(
-    maze,
-    config: SMMConfig | None = None,
-    run_dir=None,
-    device: torch.device | str = "cpu",
-    seed: int = 0,
-    *,
-    resume: bool = True,
-    logger=None,
-    progress: bool = True,
-) -> SMMArtifact:
-    """State Marginal Matching with a mixture of skill-conditioned SAC policies (docs/reference.md §4.3, §6).
-
-    Each cycle steps ``num_envs`` envs once (skills drawn per episode by ``SkillPrior``), appends the
-    transitions to a TorchRL replay buffer, and — once it holds ``warmup_steps`` transitions — runs
-    ``num_envs * updates_per_step`` times: one aux update (discriminator CE + VAE loss) on a fresh minibatch
-    and one ``SACLoss`` update on another, then a soft target update. The SMM reward
-    ``nu_D [log q_D(z|s') + log K] + nu_rho novelty(s', z)`` is recomputed on every sample with the current
-    models by an ``IntrinsicReward`` replay-buffer transform (``reward_mode="recompute"``), or stored once at
-    collection (``"frozen"``, the reference's behaviour, §11.9).
-
-    Differences from the reference's SAC (§6), by choice of TorchRL's ``SACLoss`` (v2):
-      * no V network: the Q target is ``r + gamma * (min_i Q_targ_i(s', a') - alpha log pi(a'|s'))``
-        with target copies of both Q networks (initialised as copies), where the reference bootstraps from
-        a separately trained, separately initialised V_targ (``value_network=True`` with ``sac_loss="torchrl"``
-        gives ``SACLoss``'s v1: a V(s, z) network regressed on ``min Q - alpha log pi``, the Q target from its
-        polyak copy, initialised as a copy);
-      * the actor loss uses ``min(Q1, Q2)`` and one action sample (reference: Q1 only, a second sample);
-      * ``log pi`` includes the constant Jacobian of the ×0.95 action scaling (shifts values by a constant);
-      * the task-goal "complete" flag (a leak, §11.6) is not used: episodes end by truncation only, which
-        ``SACLoss`` bootstraps through, as the reference does with its time limit.
-    With ``num_envs > 1`` the policy acting in the env lags up to ``num_envs`` updates behind (still one
-    update per env step on average); ``num_envs=1`` is the reference's schedule.
-
-    Speed (one CPU thread): the updates dominate (the Collector costs ~1 ms per batched step, hence
-    ``num_envs=10``). ``sac_loss="fused"`` (:class:`~edl_torchrl.objectives.FusedSACLoss`, tested equal to
-    ``SACLoss``) removes the vmap / TensorDict overhead of ``SACLoss`` (~2.3x faster updates); Adam uses
-    PyTorch's fused kernel; the aux minibatch comes from a transform-free view of the same storage, so only
-    the SAC minibatch pays for the reward. ``separate_policies`` evaluates all K heads (4x the actor's
-    arithmetic of the shared network). ``benchmarks/smm_epoch.py`` prints the per-part costs; measured on
-    this project's 2-core Xeon (one thread, lightly loaded): ~12 s/epoch (separate policies) / ~11 s
-    (shared), i.e. ~9-10 min for the paper budget, of which the SAC update ~5-6 ms, the aux update ~2.5 ms,
-    replay sampling + reward ~1 ms per cycle. ``torch.compile`` of the fused loss gained ~8%.
-
-    Args:
-        maze: a maze name or ``Maze``.
-        config: :class:`SMMConfig` (default: ``SMMConfig.for_maze(maze.name)``, the reference's values).
-        run_dir: output folder (``RunDir`` or path). When given: states snapshots under
-            ``states/epoch_XXXX`` every ``save_states_every`` epochs, ``checkpoint.pt`` every epoch (resume),
-            ``metrics.json`` with per-epoch lists, ``smm_artifact.json`` / ``smm_modules.pt``.
-        device: where envs, models and the replay buffer live.
-        seed: seeds torch's global RNG (network init, SAC sampling, replay sampling), the env and the prior.
-        resume: continue from ``run_dir/checkpoint.pt`` when present (episodes in flight restart).
-        logger: optional TorchRL logger; scalars ``train/...`` with env steps as the step.
-        progress: print a progress line.
-    """
-    from torchrl.collectors import Collector
-    from torchrl.envs.utils import ExplorationType
-
-    from edl_torchrl.eval.metrics import cell_coverage, max_state_entropy, state_entropy
-    from edl_torchrl.transforms import IntrinsicReward
-    from edl_torchrl.utils import Progress, RunDir, SectionTimer, load_checkpoint, log_scalars, save_checkpoint
-
-    if isinstance(maze, str):
-        from edl_torchrl.envs import get_maze
-
-        maze = get_maze(maze)
-    config = config if config is not None else SMMConfig.for_maze(getattr(maze, "name", "square"))
-    if not isinstance(config, SMMConfig):
-        raise TypeError(f"config must be an SMMConfig, got {type(config).__name__}")
-    device = torch.device(device)
-    torch.manual_seed(seed)
-    run = RunDir(run_dir) if run_dir is not None else None
-
-    learner = _SMMLearner(config, device)
-    reward_transform = IntrinsicReward(learner.reward, extrinsic_key=None)
-    replay, aux_replay = make_smm_replay_buffers(learner.reward, config.total_steps, config.batch_size,
-                                                 config.reward_mode, device)
-    storage = replay.storage
-    artifact = SMMArtifact(config=config, run_dir=run.path if run is not None else None)
-    artifact.actor = learner.actor
-    artifact.discriminator, artifact.density = learner.discriminator, learner.density
-
-    start_epoch, env_seed = 0, seed
-    checkpoint_path = run / "checkpoint.pt" if run is not None else None
-    if resume and checkpoint_path is not None and checkpoint_path.exists():
-        stored = load_checkpoint(checkpoint_path, learner=learner, sac_optim=learner.sac_optim,
-                                 aux_optim=learner.aux_optim, restore_global_rng=True)
-        start_epoch = int(stored["epoch"])
-        replay.extend(load_states(run / "replay_buffer", device)[: int(stored["buffer_size"])])
-        artifact.metrics = list(stored["metrics"])
-        artifact.snapshots = {int(e): run / p for e, p in stored["snapshots"].items()}
-        env_seed = seed + 1000 * start_epoch  # fresh episodes after a resume, still deterministic
-    if run is not None and start_epoch == 0:
-        run.save_config(config)
-
-    remaining = (config.epochs - start_epoch) * config.steps_per_epoch
-    timer = SectionTimer(device=device)
-    bar = Progress(config.total_steps, desc="smm", initial=start_epoch * config.steps_per_epoch, disable=not progress)
-    env_steps = start_epoch * config.steps_per_epoch
-    if remaining > 0:
-        env = _make_smm_env(maze, config, device, env_seed)
-        collector = Collector(env, learner.actor, frames_per_batch=config.num_envs, total_frames=remaining,
-                              device=device, exploration_type=ExplorationType.RANDOM,
-                              auto_register_policy_transforms=False)
-        updates_per_batch = config.num_envs * config.updates_per_step
-        epoch, epoch_start = start_epoch, time.perf_counter()
-        iterator = iter(collector)
-        while env_steps < config.total_steps:
-            with timer("collect"):
-                batch = next(iterator).reshape(-1).select(*_STORED_KEYS, strict=False)
-                if config.reward_mode == "frozen":
-                    with torch.no_grad():
-                        reward_transform(batch)
-                replay.extend(batch)
-            env_steps += batch.numel()
-            if len(replay) >= config.warmup_steps:
-                for _ in range(updates_per_batch):
-                    with timer("aux_update"):
-                        learner.aux_update(aux_replay.sample())
-                    with timer("sac_update"):
-                        learner.sac_update(replay.sample())
-            bar.update(batch.numel())
-            if env_steps % config.steps_per_epoch == 0:
-                epoch += 1
-                with timer("epoch_end"):
-                    metrics = _epoch_metrics(learner, storage, len(replay), maze, cell_coverage, state_entropy,
-                                             max_state_entropy)
-                    metrics.update(epoch=epoch, env_steps=env_steps, epoch_time=time.perf_counter() - epoch_start)
-                    metrics.update({f"time_{k}": v for k, v in timer.reset().items()})
-                    artifact.metrics.append(metrics)
-                    if epoch % config.save_states_every == 0 or epoch == config.epochs:
-                        states = _buffer_states(storage[: len(replay)])
-                        if run is not None:
-                            artifact.snapshots[epoch] = save_states(states, run / "states" / f"epoch_{epoch:04d}")
-                        else:
-                            artifact.snapshots[epoch] = states
-                    if run is not None:
-                        # the whole per-epoch lists (a resumed run rewrites them from its checkpoint)
-                        run.update_metrics({"per_epoch": {key: [m.get(key) for m in artifact.metrics]
-                                                          for key in artifact.metrics[-1]}})
-                        save_states(storage[: len(replay)], run / "replay_buffer")
-                        save_checkpoint(checkpoint_path, learner=learner, sac_optim=learner.sac_optim,
-                                        aux_optim=learner.aux_optim, epoch=epoch, metrics=artifact.metrics,
-                                        buffer_size=len(replay),
-                                        snapshots={str(e): str(Path(p).relative_to(run.path))
-                                                   for e, p in artifact.snapshots.items()})
-                    log_scalars(logger, metrics, step=env_steps, prefix="train/")
-                bar.set_extras(epoch=epoch, coverage=f"{metrics['cell_coverage']:.2f}")
-                epoch_start = time.perf_counter()
-        collector.shutdown()
-    bar.close()
-    if run is not None:
-        final = artifact.metrics[-1] if artifact.metrics else {}
-        run.update_metrics({"smm": {"final": final, "states_epoch": artifact._epoch(None) if artifact.snapshots else None}})
-        artifact.save(run.path)
-        run.mark_stage_done("explore_smm", epochs=config.epochs, states=str(artifact.states_path()))
-    return artifact
-
-
-def _epoch_metrics(learner: _SMMLearner, storage, size: int, maze, cell_coverage, state_entropy,
-                   max_state_entropy) -> dict[str, float]:
-    states = storage[:size].get(("next", "observation"))
-    metrics = learner.pop_stats()
-    metrics.update(buffer_size=size, cell_coverage=cell_coverage(states, maze),
-                   state_entropy=state_entropy(states, maze), max_state_entropy=max_state_entropy(maze),
-                   cell_entropy=state_entropy(states, maze, bins_per_cell=1),
-                   max_cell_entropy=max_state_entropy(maze, bins_per_cell=1))
-    return metrics

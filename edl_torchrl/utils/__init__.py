@@ -1,18 +1,23 @@
-"""Run utilities: run directories and JSON artifacts, loggers, checkpoints, seeding, progress, timers."""
-from .checkpoint import load_checkpoint, save_checkpoint
-from .progress import Progress, SectionTimer, format_duration
-from .run import RunDir, log_scalars, make_logger, seed_everything, to_jsonable, write_json_atomic
+"""Run utilities: run directories and JSON artifacts, loggers, checkpoints, timers."""
+from .checkpoint import CHECKPOINT_FILE, load_checkpoint, read_torch_file, save_checkpoint
+from .run import (CorruptFileError, RunDir, log_scalars, make_logger, read_json, replace_atomically, seed_everything,
+                  seeded, to_jsonable, write_json_atomic)
+from .timing import SectionTimer
 
 __all__ = [
+    "CHECKPOINT_FILE",
+    "CorruptFileError",
     "RunDir",
-    "make_logger",
-    "log_scalars",
-    "save_checkpoint",
-    "load_checkpoint",
-    "seed_everything",
-    "Progress",
     "SectionTimer",
-    "format_duration",
+    "load_checkpoint",
+    "log_scalars",
+    "make_logger",
+    "read_json",
+    "read_torch_file",
+    "replace_atomically",
+    "save_checkpoint",
+    "seed_everything",
+    "seeded",
     "to_jsonable",
     "write_json_atomic",
 ]

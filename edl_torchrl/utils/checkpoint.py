@@ -18,11 +18,27 @@ from typing import Any
 
 import torch
 
-from edl_torchrl.utils.run import replace_atomically
+from edl_torchrl.utils.run import CorruptFileError, replace_atomically
 
-__all__ = ["save_checkpoint", "load_checkpoint"]
+__all__ = ["CHECKPOINT_FILE", "CorruptFileError", "save_checkpoint", "load_checkpoint", "read_torch_file"]
 
+#: The file name of every stage's resume checkpoint, inside the stage's own directory.
+CHECKPOINT_FILE = "checkpoint.pt"
 _FORMAT = "edl_torchrl.checkpoint/1"
+
+
+def read_torch_file(path: str | os.PathLike, *, what: str, map_location=None, weights_only: bool = True,
+                    recover: str | None = None) -> Any:
+    """``torch.load(path)`` with errors that name the file, what it should hold and how to recover."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"no {what} at {path}")
+    try:
+        return torch.load(path, map_location=map_location, weights_only=weights_only)
+    except Exception as err:  # truncated, corrupt, or not a torch file: say which and what to do
+        hint = recover or f"delete {path} to redo what wrote it, or run into a new --out"
+        raise CorruptFileError(f"{path} cannot be read as {what} ({type(err).__name__}: "
+                               f"{str(err).splitlines()[0][:200]}); {hint}") from None
 _GLOBAL_RNG = "__global_torch_rng__"
 
 
@@ -84,13 +100,16 @@ def load_checkpoint(
     Raises:
         KeyError: a target name is not in the checkpoint (the message lists the stored names).
     """
-    payload = torch.load(path, map_location=map_location, weights_only=weights_only)
+    recover = f"delete {path} to restart this stage from scratch, or run into a new --out"
+    payload = read_torch_file(path, what="a checkpoint", map_location=map_location, weights_only=weights_only,
+                              recover=recover)
     if not isinstance(payload, dict) or payload.get("format") != _FORMAT:
-        raise ValueError(f"{path} is not a checkpoint written by edl_torchrl.utils.save_checkpoint")
+        raise CorruptFileError(f"{path} is not a checkpoint written by edl_torchrl.utils.save_checkpoint; {recover}")
     entries = payload["entries"]
     missing = [name for name in targets if name not in entries]
     if missing:
-        raise KeyError(f"checkpoint {path} has no entries {missing}; stored: {sorted(entries)}")
+        raise CorruptFileError(f"checkpoint {path} has no entries {missing} (stored: {sorted(entries)}): it was "
+                               f"written by another kind of run; {recover}")
     for name, target in targets.items():
         kind, stored = entries[name]
         if isinstance(target, torch.Generator):

@@ -7,6 +7,7 @@ interrupted run never leaves a half-written file behind.
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
@@ -21,7 +22,8 @@ from typing import Any
 import numpy as np
 import torch
 
-__all__ = ["RunDir", "make_logger", "log_scalars", "seed_everything", "to_jsonable", "write_json_atomic"]
+__all__ = ["CorruptFileError", "LOGGER_BACKENDS", "RunDir", "make_logger", "log_scalars", "read_json", "seed_everything", "seeded",
+           "to_jsonable", "write_json_atomic"]
 
 LOGGER_BACKENDS = ("csv", "tensorboard", "wandb", "mlflow", "none")
 
@@ -86,11 +88,23 @@ def replace_atomically(path: str | os.PathLike, write) -> Path:
     return path
 
 
-def _read_json(path: Path) -> dict:
+class CorruptFileError(ValueError):
+    """A run file that cannot be read; the message names it and says how to recover."""
+
+
+def read_json(path: Path) -> dict:
+    """The JSON object in ``path`` (``{}`` when missing); a corrupt file raises ``CorruptFileError`` naming it."""
     if not path.exists():
         return {}
-    with open(path) as f:
-        return json.load(f)
+    try:
+        with open(path) as f:
+            data = json.load(f)
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise CorruptFileError(f"{path} is not valid JSON ({err}); delete it (or its run directory) to start over, "
+                               "or use another --out") from None
+    if not isinstance(data, dict):
+        raise CorruptFileError(f"{path} should hold a JSON object; delete it to start over, or use another --out")
+    return data
 
 
 def _merge(into: dict, new: Mapping) -> dict:
@@ -151,12 +165,12 @@ class RunDir:
 
     def read_config(self) -> dict:
         """The stored config as a dict (``{}`` when none was saved)."""
-        return _read_json(self.path / self.CONFIG)
+        return read_json(self.path / self.CONFIG)
 
     # metrics -----------------------------------------------------------------------------------------
     def read_metrics(self) -> dict:
         """The content of ``metrics.json`` (``{}`` when missing)."""
-        return _read_json(self.path / self.METRICS)
+        return read_json(self.path / self.METRICS)
 
     def update_metrics(self, metrics: Mapping[str, Any]) -> dict:
         """Merges ``metrics`` into ``metrics.json`` (nested dicts merge, other values are replaced)."""
@@ -176,17 +190,17 @@ class RunDir:
     # stages (resume) ---------------------------------------------------------------------------------
     def mark_stage_done(self, name: str, **info: Any) -> None:
         """Records that stage ``name`` finished (with optional info, e.g. the artifact path)."""
-        stages = _read_json(self.path / self.STAGES)
+        stages = read_json(self.path / self.STAGES)
         stages[name] = {"done": True, "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S"), **to_jsonable(info)}
         write_json_atomic(self.path / self.STAGES, stages)
 
     def stage_done(self, name: str) -> bool:
         """Whether stage ``name`` was marked done in this directory."""
-        return bool(_read_json(self.path / self.STAGES).get(name, {}).get("done", False))
+        return bool(read_json(self.path / self.STAGES).get(name, {}).get("done", False))
 
     def stage_info(self, name: str) -> dict | None:
         """The info stored by :meth:`mark_stage_done`, or ``None`` when the stage is not done."""
-        return _read_json(self.path / self.STAGES).get(name)
+        return read_json(self.path / self.STAGES).get(name)
 
 
 def make_logger(run_dir: RunDir | str | os.PathLike, backend: str = "csv", name: str = "logs", **kwargs: Any):
@@ -237,6 +251,16 @@ def log_scalars(logger, scalars: Mapping[str, Any], step: int, prefix: str = "")
         value = float(value)
         if math.isfinite(value):
             logger.log_scalar(prefix + name, value, step=step)
+
+
+@contextlib.contextmanager
+def seeded(seed: int, device: str | torch.device = "cpu"):
+    """Run a block with torch's global RNG seeded by ``seed`` (e.g. network initialisation), restoring the
+    caller's RNG state afterwards: library code seeds what it needs without touching the global state."""
+    device = torch.device(device)
+    with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
+        torch.manual_seed(seed)
+        yield
 
 
 def seed_everything(seed: int, device: str | torch.device = "cpu") -> torch.Generator:

@@ -1,0 +1,207 @@
+"""EDL's pipeline pieces for the recipes: states, skill layout, learner, evaluation and figures.
+
+Each function is one step of ``recipes/edl.py`` (Explore -> Discover -> Learn -> Evaluate), so a reader
+sees the algorithm in the recipe and the assembly here.
+"""
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+from torchrl.envs import TransformedEnv
+
+from edl_torchrl.envs import SUCCESS_RADIUS, PointMazeEnv
+from edl_torchrl.eval import (EDLEvaluator, plot_curves, plot_reward_landscapes, plot_skill_epochs, plot_skills,
+                              rollout_skills, save_figure)
+from edl_torchrl.modules import make_beta_actor, make_value_critic
+from edl_torchrl.objectives.sibling_rivalry import SR_HIDDEN_SIZES, SiblingRivalry
+from edl_torchrl.pipelines.options import EDLOptions, RunOptions
+from edl_torchrl.rewards.edl import make_edl_reward
+from edl_torchrl.stages import LearnConfig, StageRunner
+from edl_torchrl.utils import seeded
+
+__all__ = ["EDLLearner", "EDL_CURVES", "build_edl_learner", "edl_evaluation", "explore_states", "run_edl",
+           "save_edl_figures", "skill_layout"]
+
+#: Per-epoch curves drawn into ``curves.png``.
+EDL_CURVES = ("eval_return", "cell_coverage", "skills_outside_by_mean", "skills_reaching_goal", "train_return",
+              "sr_success", "sr_dist_to_goal", "entropy", "loss_critic")
+
+
+def explore_states(options: EDLOptions, maze, runner: StageRunner, run: RunOptions):
+    """Explore: 4096 oracle states (uniform over the maze), or the states of an SMM run (``--smm-buffer``: an
+    SMM run directory or a states memmap; without it SMM is trained here into ``explore_smm/``)."""
+    from edl_torchrl.stages import SMMArtifact, SMMConfig, explore_oracle, explore_smm, load_states, save_states
+
+    def compute():
+        if options.explore == "oracle":
+            return explore_oracle(maze, options.num_samples, generator=torch.Generator().manual_seed(run.seed))
+        source = Path(options.smm_buffer) if options.smm_buffer else None
+        if source is not None and not (source / "smm_artifact.json").exists():
+            return load_states(source)  # a states memmap
+        if source is not None:
+            smm = SMMArtifact.load(source, load_modules=False)
+        else:
+            smm = explore_smm(maze, SMMConfig.for_maze(options.maze), run_dir=runner.run / "explore_smm",
+                              device=run.device, seed=run.seed, progress=run.progress)
+        return smm.states(options.smm_epoch)
+
+    def computed_and_saved():
+        states = compute()
+        save_states(states, runner.run / "explore")
+        return states
+
+    return runner.stage("explore", computed_and_saved, lambda: load_states(runner.run / "explore"),
+                        source=options.explore)
+
+
+def skill_layout(options: EDLOptions, maze, runner: StageRunner, run: RunOptions, discover_config):
+    """Discover: a VQ-VAE fit on the explored states (one code per skill), or a fixed layout
+    (``--centroids``: goals from a file, Explore and Discover skipped)."""
+    from edl_torchrl.stages import FixedCentroids, discover
+
+    if options.centroids is not None:
+        layout = FixedCentroids.from_json(options.centroids, codebook_seed=options.codebook_seed, maze=maze)
+    else:
+        states = explore_states(options, maze, runner, run)
+        layout = runner.stage("discover", lambda: discover(
+            states, discover_config, run_dir=runner.run / "discover", device=run.device, seed=run.seed, maze=maze,
+            progress=run.progress))
+    runner.run.update_metrics({"discover": layout.summary()})
+    return layout
+
+
+@dataclasses.dataclass
+class EDLLearner:
+    """What the Learn stage gets: env, reward, actor, critic, the Sibling Rivalry source (or None), the
+    evaluator, the config, and the completion test for EDL without SR."""
+
+    env: TransformedEnv
+    reward: nn.Module
+    actor: nn.Module
+    critic: nn.Module
+    source: SiblingRivalry | None
+    evaluator: EDLEvaluator
+    config: LearnConfig
+    skill_ids: list[int]
+
+    def learn_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments of :func:`~edl_torchrl.stages.learn` for this learner."""
+        if self.source is not None:
+            return dict(source=self.source, reward=None, model_loss=None, evaluator=self.evaluator)
+        completion = (lambda batch: self.reward.distance(batch[:, -1]).squeeze(-1) <= SUCCESS_RADIUS) \
+            if hasattr(self.reward, "distance") else None
+        return dict(reward=self.reward, model_loss=None, evaluator=self.evaluator, completion_fn=completion)
+
+
+def build_edl_learner(options: EDLOptions, learn_config: LearnConfig, maze, layout, run: RunOptions) -> EDLLearner:
+    """Learn's parts: the env with EDL's skill prior (codebook vectors as skills), the EDL reward of the
+    layout's goals, the Beta policy and critic (3 hidden layers and an anti-goal critic for EDL+SR, as the
+    original runs it), and for ``--reward sr`` Sibling Rivalry as the batch source."""
+    sr, device, seed = options.sibling_rivalry, run.device, run.seed
+    num_envs = 2 * learn_config.num_envs if sr else learn_config.num_envs
+    env = TransformedEnv(PointMazeEnv(maze, num_envs=num_envs, max_steps=50, device=device, seed=seed),
+                         _skill_prior(options, layout, seed, device))
+    reward_kwargs = {"rectify": options.anti_goal == "rectified"} if sr else {}
+    reward = make_edl_reward(options.reward, layout.reward_model, **reward_kwargs).to(device)
+    hidden = (128,) * (options.hidden_layers or (len(SR_HIDDEN_SIZES) if sr else 2))
+    critic_keys = ("observation", "skill", "antigoal") if sr else ("observation", "skill")
+    with seeded(seed):  # network initialisation
+        actor = make_beta_actor(2, layout.code_size, hidden, device=device)
+        critic = make_value_critic(2 + layout.code_size + (2 if sr else 0), hidden, in_keys=critic_keys, device=device)
+    starts = maze.start_sampler(oracle_fraction=options.oracle_starts) if options.oracle_starts else None
+    source = SiblingRivalry(env, reward, epsilon=options.sr_epsilon, start_sampler=starts, seed=seed) if sr else None
+    skill_ids = layout.used_codes if options.skill_prior == "used" else list(range(layout.num_codes))
+    pairs = None
+    if sr:  # the reference's own evaluation: a fresh round of sibling pairs on an env of its own
+        eval_env = TransformedEnv(PointMazeEnv(maze, num_envs=2 * learn_config.eval_rollouts_per_skill, device=device,
+                                               seed=seed + 1), _skill_prior(options, layout, seed + 1, device))
+        pairs = SiblingRivalry(eval_env, reward, epsilon=options.sr_epsilon, seed=seed + 1)
+    evaluator = EDLEvaluator(env, layout.centroids(), skill_ids, rollouts_per_skill=learn_config.eval_rollouts_per_skill,
+                             reward=None if sr else reward, sr_pairs=pairs, seed=seed)
+    config = dataclasses.replace(learn_config, **(source.learn_overrides if source is not None else {}))
+    return EDLLearner(env, reward, actor, critic, source, evaluator, config, skill_ids)
+
+
+def _skill_prior(options: EDLOptions, layout, seed: int, device):
+    return layout.skill_prior(seed=seed, only_used=options.skill_prior == "used", device=device)
+
+
+def edl_evaluation(learner: EDLLearner, maze, layout, rollouts_per_skill: int, seed: int):
+    """Evaluate: R stochastic rollouts per skill from the start cell's centre; returns (summary, rollouts)."""
+    rollouts = rollout_skills(learner.actor, learner.env, rollouts_per_skill=rollouts_per_skill,
+                              skill_ids=learner.skill_ids, start_state="center", seed=seed, keep_data=False)
+    inside = maze.in_start_room if maze.start_room is not None else None
+    centroids = layout.centroids().to(learner.env.device)
+    summary = rollouts.to_dict(maze, inside=inside, goals=centroids[rollouts.skill_ids.to(centroids.device)],
+                               success_radius=SUCCESS_RADIUS, mutual_information=True)
+    summary.pop("skills_outside_mask", None)
+    summary["dead_codes"] = layout.dead_codes
+    return summary, rollouts
+
+
+def save_edl_figures(run_dir, maze, layout, rollouts, per_epoch: dict, skill_ids) -> None:
+    """``skills.png``, ``reward_landscapes.png`` (Appendix Fig. 10), ``curves.png``, ``skills_by_epoch.png``;
+    skills are coloured by code id as in the Discover stage's ``centroids.png`` / ``partition.png``."""
+    centroids = layout.centroids()
+    save_figure(plot_skills(maze, rollouts.positions, skill_ids=rollouts.skill_ids.tolist(), num_colors=layout.num_codes),
+                Path(run_dir) / "skills.png")
+    landscape = plot_reward_landscapes(maze, lambda s, k: -(s.to(centroids) - centroids[k]).pow(2).sum(-1),
+                                       layout.num_codes)
+    save_figure(landscape, Path(run_dir) / "reward_landscapes.png")
+    keys = [k for k in EDL_CURVES if per_epoch.get(k)]
+    if keys:
+        save_figure(plot_curves(per_epoch, keys, x_key="epoch" if "epoch" in per_epoch else None),
+                    Path(run_dir) / "curves.png")
+    panels = {name: per_epoch[key] for name, key in (("rollouts ending outside the start room", "skill_outside_share"),
+                                                    ("rollouts reaching the centroid", "skill_goal_success"))
+              if per_epoch.get(key)}
+    if panels:
+        save_figure(plot_skill_epochs(panels, skill_ids=skill_ids), Path(run_dir) / "skills_by_epoch.png")
+
+
+def run_edl(args, recipe: str = "edl", default_out: str | None = None) -> dict:
+    """The EDL recipe: Explore -> Discover -> Learn -> Evaluate on parsed ``edl_parser`` flags, each stage
+    an artifact in the run directory (a re-run resumes from the last finished stage or epoch checkpoint).
+    Returns the final evaluation (also ``metrics.json["evaluation"]``)."""
+    import sys
+    import time
+
+    from edl_torchrl.cli import build_config
+    from edl_torchrl.envs import get_maze
+    from edl_torchrl.pipelines.options import run_settings
+    from edl_torchrl.stages import learn
+    from edl_torchrl.utils import make_logger
+
+    torch.set_num_threads(1)
+    run, options = build_config(args, "RunOptions"), build_config(args, "EDLOptions")
+    learn_config = build_config(args, "LearnConfig", seed=run.seed, progress=run.progress)
+    discover_config = build_config(args, "DiscoverConfig")
+    maze = get_maze(options.maze, device=run.device)
+    out = run.out or default_out or f"runs/edl_{options.reward}_{maze.name}_s{run.seed}"
+    runner = StageRunner(out, run_settings(recipe, run, options, learn_config, discover_config), force_new=run.force_new)
+    times, tic = {}, time.perf_counter()
+
+    layout = skill_layout(options, maze, runner, run, discover_config)                  # 1-2. Explore, Discover
+    times["discover"] = time.perf_counter() - tic
+    learner = build_edl_learner(options, learn_config, maze, layout, run)               # 3. Learn
+    result = learn(learner.env, learner.actor, learner.critic, learner.config, run_dir=runner.run,
+                   logger=make_logger(runner.run, run.logger), device=run.device, **learner.learn_kwargs())
+    result.save(runner.run / "policy")
+    runner.run.mark_stage_done("learn", epochs=len(result.history))
+    times["learn"] = time.perf_counter() - tic - times["discover"]
+    final, rollouts = edl_evaluation(learner, maze, layout, learn_config.eval_rollouts_per_skill, run.seed)  # 4.
+    save_edl_figures(runner.run.path, maze, layout, rollouts, runner.run.read_metrics().get("per_epoch", {}),
+                     learner.skill_ids)
+    final.update(stage_time_s=times, learn_s_per_epoch=sum(r.get("epoch_time", 0.0) for r in result.history)
+                 / max(len(result.history), 1))
+    runner.run.update_metrics({"evaluation": final})
+    runner.run.mark_stage_done("evaluate", cell_coverage=final["cell_coverage"])
+    print(f"{out}: cell_coverage={final['cell_coverage']:.2f} "
+          + (f"skills_outside_start_room={final['skills_outside_by_mean']} " if "skills_outside" in final else "")
+          + f"skills_reaching_goal={final['skills_reaching_goal']}/{final['num_skills']} "
+          + f"eval_return={result.final.get('eval_return', float('nan')):.1f}", file=sys.stderr)
+    return final

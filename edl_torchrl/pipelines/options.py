@@ -1,0 +1,69 @@
+"""The recipe-level options (flags that are not a stage config field): what to run and where."""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+__all__ = ["EDLOptions", "MIOptions", "RunOptions", "SMMOptions", "run_settings"]
+
+
+@dataclass
+class RunOptions:
+    """Where and how a recipe runs (none of these changes the results, except ``seed``)."""
+
+    seed: int = 0
+    device: str = "cpu"
+    out: str | None = None
+    logger: str = "csv"
+    progress: bool = True
+    force_new: bool = False
+
+
+@dataclass
+class EDLOptions:
+    """The EDL recipes' choices: maze, reward, where states come from, and the EDL+SR switches."""
+
+    maze: str = "square"
+    reward: str = "sr"
+    explore: str = "oracle"
+    smm_buffer: str | None = None
+    smm_epoch: int | None = None
+    centroids: str | None = None
+    codebook_seed: int = 0
+    num_samples: int = 4096
+    hidden_layers: int | None = None
+    sr_epsilon: float = 5.0
+    skill_prior: str = "used"
+    anti_goal: str = "rectified"
+    oracle_starts: float = 0.0
+
+    @property
+    def sibling_rivalry(self) -> bool:
+        return self.reward == "sr"
+
+
+@dataclass
+class MIOptions:
+    """The MI baselines' choices."""
+
+    maze: str = "bottleneck"
+    skills: int = 10
+
+
+@dataclass
+class SMMOptions:
+    """The SMM recipe's choices (its stage settings are ``SMMConfig.for_maze`` plus flags)."""
+
+    maze: str = "square"
+
+
+def run_settings(recipe: str, *configs: Any) -> dict[str, Any]:
+    """What a run directory records as its identity: the recipe and every setting that decides its results
+    (``RunOptions.seed`` only; device, output, logger and progress do not count)."""
+    settings: dict[str, Any] = {"recipe": recipe}
+    for config in configs:
+        values = asdict(config) if not isinstance(config, dict) else dict(config)
+        if isinstance(config, RunOptions):
+            values = {"seed": values["seed"]}
+        settings[type(config).__name__ if not isinstance(config, dict) else "config"] = values
+    return settings

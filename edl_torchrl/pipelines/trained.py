@@ -1,0 +1,83 @@
+"""Trained skills from a finished run directory of the EDL or MI recipes, rebuilt from what the run recorded.
+
+``load_skills(run_dir)`` returns the policy, a template env whose ``SkillPrior`` gives it the skill inputs
+it was trained on, the skills to roll out, the maze and (EDL) the skill layout, so figures, diagnostics and
+downstream tasks can use any trained run. Errors name the run directory and what is missing.
+"""
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+from torch import nn
+from torchrl.envs import TransformedEnv
+
+from edl_torchrl.envs import PointMazeEnv, get_maze
+from edl_torchrl.stages import LearnResult
+from edl_torchrl.transforms import SkillPrior
+from edl_torchrl.utils import RunDir
+
+__all__ = ["TrainedSkills", "load_skills"]
+
+EDL_RECIPES = ("edl", "edl_bottleneck")
+MI_RECIPES = ("reverse_mi", "forward_mi")
+
+
+@dataclasses.dataclass
+class TrainedSkills:
+    """A trained skill policy: ``actor``, ``env`` (a template with the run's skill prior), ``skill_ids``,
+    ``maze``, ``recipe``, the run's recorded ``settings``, and for EDL its ``layout`` (goals, codebook)."""
+
+    actor: nn.Module
+    env: TransformedEnv
+    skill_ids: list[int]
+    maze: Any
+    recipe: str
+    settings: dict
+    layout: Any = None
+    result: LearnResult | None = None
+
+    @property
+    def num_skills(self) -> int:
+        return len(self.skill_ids)
+
+
+def load_skills(run_dir: str | Path, device="cpu") -> TrainedSkills:
+    """The trained skills of a finished EDL or MI run directory (see the module docstring)."""
+    run_dir = Path(run_dir)
+    if not (run_dir / RunDir.CONFIG).exists():
+        raise FileNotFoundError(f"{run_dir} is not a run directory of the EDL or MI recipes (no {RunDir.CONFIG})")
+    run = RunDir(run_dir)
+    settings = run.read_config().get("run")
+    if not settings or settings.get("recipe") not in EDL_RECIPES + MI_RECIPES:
+        raise ValueError(f"{run_dir} was not written by an EDL or MI recipe (config.json has no matching 'run')")
+    if not run.stage_done("evaluate"):
+        raise ValueError(f"{run_dir} has not finished (no 'evaluate' stage in stages.json): run its recipe again "
+                         "with the same flags to finish it")
+    recipe = settings["recipe"]
+    if recipe in EDL_RECIPES:
+        return _edl_skills(run_dir, settings, device)
+    options = settings["MIOptions"]
+    maze = get_maze(options["maze"], device=device)
+    result = LearnResult.load(run_dir / "learn", map_location=device)
+    num_skills = int(options["skills"])
+    env = TransformedEnv(PointMazeEnv(maze, num_envs=1, device=device), SkillPrior(num_skills, seed=0, device=device))
+    return TrainedSkills(result.actor.eval(), env, list(range(num_skills)), maze, recipe, settings, result=result)
+
+
+def _edl_skills(run_dir: Path, settings: dict, device) -> TrainedSkills:
+    from edl_torchrl.stages import DiscoverArtifact, FixedCentroids
+
+    options = settings["EDLOptions"]
+    maze = get_maze(options["maze"], device=device)
+    if options.get("centroids"):
+        layout = FixedCentroids.from_json(options["centroids"], codebook_seed=options["codebook_seed"], maze=maze)
+    else:
+        layout = DiscoverArtifact.load(run_dir / "discover", device=device)
+    only_used = options.get("skill_prior", "used") == "used"
+    result = LearnResult.load(run_dir / "policy", map_location=device)
+    env = TransformedEnv(PointMazeEnv(maze, num_envs=1, device=device),
+                         layout.skill_prior(seed=0, only_used=only_used, device=device))
+    skill_ids = layout.used_codes if only_used else list(range(layout.num_codes))
+    return TrainedSkills(result.actor.eval(), env, skill_ids, maze, settings["recipe"], settings, layout, result)

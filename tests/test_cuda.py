@@ -1,0 +1,65 @@
+"""CUDA smoke tests, one per stage (skipped without a GPU): everything runs with device="cuda", the
+generators and buffers live there, and the results come back finite."""
+import pytest
+import torch
+from torchrl.envs import TransformedEnv
+
+from edl_torchrl.envs import PointMazeEnv, get_maze, soak_move
+from edl_torchrl.eval import rollout_skills
+from edl_torchrl.modules import SkillDiscriminator, make_beta_actor, make_value_critic
+from edl_torchrl.rewards import ReverseMIReward
+from edl_torchrl.stages import DiscoverConfig, LearnConfig, SMMConfig, discover, explore_oracle, explore_smm, learn
+from edl_torchrl.transforms import SkillPrior
+
+pytestmark = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+CUDA = "cuda"
+
+
+def test_physics_and_env_on_cuda():
+    report = soak_move(get_maze("bottleneck", device=CUDA), 1_000_000, num_envs=16384, seed=0)
+    assert report.escapes == 0 and report.wall_crossings == 0
+    env = PointMazeEnv("square", num_envs=8, seed=0).to(CUDA)
+    assert env.maze.device.type == "cuda" and env.positions.device.type == "cuda"
+    rollout = env.rollout(5, break_when_any_done=False)
+    assert rollout["next", "observation"].device.type == "cuda"
+
+
+def test_skill_prior_follows_to():
+    prior = SkillPrior(4, embedding=torch.randn(4, 3), seed=0).to(CUDA)
+    skills = prior.sample(16)
+    assert skills.device.type == "cuda" and prior.embedding.device.type == "cuda"
+    env = TransformedEnv(PointMazeEnv("square", num_envs=16, device=CUDA, seed=0), prior)
+    assert env.reset()["skill"].device.type == "cuda"
+
+
+def test_explore_and_discover_on_cuda():
+    maze = get_maze("square", device=CUDA)
+    states = explore_oracle(maze, 256, generator=torch.Generator(device=CUDA).manual_seed(0))
+    artifact = discover(states, DiscoverConfig(num_iterations=50, batch_size=32), device=CUDA, progress=False)
+    assert artifact.centroids().device.type == "cuda" and torch.isfinite(artifact.centroids()).all()
+
+
+def test_learn_on_cuda():
+    config = LearnConfig(epochs=1, updates_per_epoch=2, num_envs=8, num_minibatches=2, model_minibatches=2,
+                         eval_rollouts_per_skill=2, progress=False)
+    env = TransformedEnv(PointMazeEnv("square", num_envs=config.env_rows(True), device=CUDA, seed=0),
+                         SkillPrior(4, seed=0, device=CUDA))
+    actor, critic = make_beta_actor(2, 4, device=CUDA), make_value_critic(6, device=CUDA)
+    reward = ReverseMIReward(SkillDiscriminator(4, device=CUDA), 4).to(CUDA)
+    result = learn(env, actor, critic, config, reward=reward, device=CUDA)
+    assert torch.isfinite(torch.tensor(result.final["train_return"]))
+    rollouts = rollout_skills(actor, env, rollouts_per_skill=2, start_state="center", seed=0)
+    assert rollouts.positions.device.type == "cuda"
+
+
+def test_edl_sibling_rivalry_and_smm_on_cuda(tmp_path):
+    from edl_torchrl.cli import edl_parser
+    from edl_torchrl.pipelines.edl import run_edl
+
+    final = run_edl(edl_parser(maze="bottleneck").parse_args([
+        "--epochs", "1", "--updates-per-epoch", "2", "--batch-episodes", "4", "--vqvae-iterations", "100",
+        "--num-samples", "256", "--eval-rollouts", "2", "--no-progress", "--device", CUDA, "--out", str(tmp_path / "edl")]))
+    assert 0 < final["cell_coverage"] <= 1
+    artifact = explore_smm("square", SMMConfig(epochs=1, steps_per_epoch=100, warmup_steps=50, hidden=(32, 32)),
+                           device=CUDA, progress=False)
+    assert artifact.states()["observation"].shape[0] == 100

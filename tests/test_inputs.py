@@ -1,0 +1,79 @@
+"""Bad input is refused before any work, with one line naming what is wrong (and the file, for files)."""
+import importlib
+import inspect
+import json
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+from edl_torchrl.cli import FLAGS, RECIPES, recipe_parser
+from edl_torchrl.envs import PointMazeEnv, get_maze
+from edl_torchrl.eval import plot_skills, skill_colors
+from edl_torchrl.stages import load_states, save_states
+from edl_torchrl.utils import CorruptFileError
+
+
+def test_truncated_memmap_is_refused_naming_the_file(tmp_path):
+    save_states(TensorDict(observation=torch.randn(64, 2), batch_size=[64]), tmp_path / "explore")
+    file = tmp_path / "explore" / "observation.memmap"
+    file.write_bytes(file.read_bytes()[:100])
+    with pytest.raises(CorruptFileError, match=r"observation.memmap holds 100 bytes.*\[64, 2\].*delete"):
+        load_states(tmp_path / "explore")
+    assert file.stat().st_size == 100  # not regrown on disk
+
+
+def test_actions_of_the_wrong_shape_are_refused():
+    env = PointMazeEnv("square", num_envs=4, seed=0)
+    td = env.reset()
+    with pytest.raises(ValueError, match=r"actions of shape \[4, 2\].*got \[4, 3\]"):
+        env.step(td.set("action", torch.zeros(4, 3)))
+    with pytest.raises(ValueError, match="non-finite"):
+        env.step(td.set("action", torch.full((4, 2), float("nan"))))
+
+
+def test_one_flag_name_one_meaning():
+    """A flag name sets the same idea in every recipe: the same field name of a config (or, for --epochs,
+    --maze and --adam, the same idea in the config each recipe has), the same help and type everywhere."""
+    by_name = {}
+    for flag in FLAGS:
+        by_name.setdefault(flag.name, set()).add((flag.field, flag.help))
+    assert all(len(meanings) == 1 for meanings in by_name.values()), {n: m for n, m in by_name.items() if len(m) > 1}
+    for name in RECIPES:
+        parser = recipe_parser(name)
+        dests = [a.dest for a in parser._actions]  # noqa: SLF001 - inspecting our own parsers
+        assert len(dests) == len(set(dests)), name
+    helps = {}
+    for name in RECIPES:
+        for action in recipe_parser(name)._actions:  # noqa: SLF001
+            if action.option_strings:
+                helps.setdefault(action.option_strings[0], set()).add(type(action).__name__)
+    assert all(len(kinds) == 1 for kinds in helps.values())
+
+
+def test_modules_are_named_apart_from_their_functions():
+    for module_name, function in (("edl_torchrl.stages.learning", "learn"), ("edl_torchrl.stages.discovery", "discover")):
+        module = importlib.import_module(module_name)
+        assert inspect.ismodule(module) and callable(getattr(module, function))
+    import edl_torchrl.stages.learning as learning  # noqa: PLC0415 - the binding the issue reported
+
+    assert inspect.ismodule(learning)
+
+
+def test_skill_colours_follow_code_ids():
+    """skills.png, centroids.png and partition.png colour code k alike, also when code 1 is dead."""
+    maze = get_maze("square")
+    positions = torch.zeros(2, 1, 3, 2)
+    ax = plot_skills(maze, positions, skill_ids=[0, 2], num_colors=3)
+    colors = ax.collections[-1].get_colors()
+    expected = skill_colors(3)[[0, 2]]
+    assert np.allclose(colors[:, :3], expected[:, :3])
+
+
+def test_run_config_is_json(tmp_path):
+    from edl_torchrl.stages import StageRunner
+
+    runner = StageRunner(tmp_path / "r", {"recipe": "x", "seed": 1})
+    assert json.loads((tmp_path / "r" / "config.json").read_text())["run"] == {"recipe": "x", "seed": 1}
+    assert runner.stage("one", lambda: 3) == 3 and runner.stage("one", lambda: 4, load=lambda: 5) == 5
