@@ -1,30 +1,36 @@
-"""Time one SMM epoch (1000 env steps, 1000 aux + 1000 SAC updates) and where the time goes.
+"""SMM speed: the per-cycle update cost before and after issue 15's changes, next to a plain-torch floor,
+and whole epochs of ``explore_smm`` with the paper-budget projection, all in one run.
 
-Prints a markdown table: per-update cost of each part of a cycle (replay sampling with/without the reward
-transform, aux update, SACLoss forward / backward / optimizer / target update) and the s/epoch of the full
-explore_smm loop for the chosen settings, with the projected paper-budget time (50 epochs, 49k updates).
+A cycle is what SMM does per env step once the buffer is warm: sample an aux and a SAC minibatch (the SAC
+one with the SMM reward recomputed), one aux step (discriminator + VAE) and one SAC step (actor, twin
+critics, soft target update). Settings compared (everything else at the defaults):
 
-    python benchmarks/smm_epoch.py                   # defaults: reference networks, num_envs 1 and 10
-    python benchmarks/smm_epoch.py --shared-policy   # one conditioned policy network (the reference code)
+* before: every policy head on every row (``policy_routing="dense"``) and the aux and SAC steps in turn
+  (``joint_update=False``), the library before issue 15;
+* now: each row through its own head (``"gather"``) and both steps as one backward + one Adam step;
+* floor: the same networks (policy, twin critics, discriminator, VAE encoder and decoder) as plain
+  ``nn.Sequential`` MLPs, forward + backward + one fused Adam step, no sampling and no TorchRL.
+
+    python benchmarks/smm_epoch.py [--repeats 300] [--epochs 2] [--shared-policy]
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import os
 import time
 
 import torch
+from torch import nn
 
-torch.set_num_threads(1)
-
-from edl_torchrl.stages.smm import SMM_STORED_KEYS, SMMConfig, SMMLearner, explore_smm  # noqa: E402
+from edl_torchrl.stages import SMMConfig, SMMLearner, explore_smm, make_smm_replay_buffers
 
 
-def _time(fn, repeats: int, chunks: int = 5) -> float:
+def _ms(fn, repeats: int, chunks: int = 5) -> float:
     """ms per call: the best of ``chunks`` means over ``repeats // chunks`` calls (robust to a busy machine)."""
-    for _ in range(10):
+    for _ in range(20):
         fn()
-    best = float("inf")
-    per_chunk = max(repeats // chunks, 1)
+    best, per_chunk = float("inf"), max(repeats // chunks, 1)
     for _ in range(chunks):
         start = time.perf_counter()
         for _ in range(per_chunk):
@@ -33,90 +39,94 @@ def _time(fn, repeats: int, chunks: int = 5) -> float:
     return best
 
 
-def part_timings(config: SMMConfig, repeats: int) -> dict[str, float]:
-    """ms per call of each piece of one cycle, on a replay buffer filled with 5k random transitions."""
+def _transitions(n: int, num_skills: int):
     from tensordict import TensorDict
-    from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
 
-    from edl_torchrl.transforms import IntrinsicReward
-
-    torch.manual_seed(0)
-    learner = SMMLearner(config, "cpu")
-    reference = SMMLearner(SMMConfig(**{**config.__dict__, "sac_loss": "torchrl"}), "cpu")
-    n, K = 5000, config.num_skills
-    z = torch.randint(0, K, (n,))
-    onehot = torch.nn.functional.one_hot(z, K).float()
+    z = torch.randint(0, num_skills, (n,))
+    onehot = torch.nn.functional.one_hot(z, num_skills).float()
     flags = torch.zeros(n, 1, dtype=torch.bool)
-    data = TensorDict({"observation": torch.rand(n, 2) * 4, "skill": onehot, "skill_id": z,
+    return TensorDict({"observation": torch.rand(n, 2) * 4, "skill": onehot, "skill_id": z,
                        "action": torch.rand(n, 2) * 1.9 - 0.95,
                        "next": {"observation": torch.rand(n, 2) * 4, "skill": onehot, "skill_id": z,
                                 "reward": torch.zeros(n, 1), "done": flags, "terminated": flags,
                                 "truncated": flags}}, batch_size=[n])
-    plain = TensorDictReplayBuffer(storage=LazyTensorStorage(n), sampler=RandomSampler(),
-                                   batch_size=config.batch_size)
-    relabel = TensorDictReplayBuffer(storage=LazyTensorStorage(n), sampler=RandomSampler(),
-                                     batch_size=config.batch_size,
-                                     transform=IntrinsicReward(learner.reward, extrinsic_key=None))
-    plain.extend(data)
-    relabel.extend(data)
-    batch = relabel.sample()
-
-    def forward(loss):
-        return lambda: loss(batch)
-
-    def forward_backward(owner):
-        def run():
-            out = owner.sac_loss(batch)
-            owner.sac_optim.zero_grad(set_to_none=True)
-            (out["loss_actor"] + out["loss_qvalue"]).backward()
-        return run
-
-    timings = {
-        "replay sample (no transform)": _time(plain.sample, repeats),
-        "replay sample + SMM reward (IntrinsicReward transform)": _time(relabel.sample, repeats),
-        "aux update (disc CE + VAE loss, backward, Adam)": _time(lambda: learner.aux_update(batch), repeats),
-    }
-    for name, owner in (("SACLoss", reference), ("FusedSACLoss", learner)):
-        timings[f"{name} forward"] = _time(forward(owner.sac_loss), repeats)
-        timings[f"{name} forward + backward"] = _time(forward_backward(owner), repeats)
-        timings[f"{name} full update (+ Adam + SoftUpdate)"] = _time(lambda: owner.sac_update(batch), repeats)
-    timings["Adam step (actor + twin critics)"] = _time(learner.sac_optim.step, repeats)
-    timings["SoftUpdate step"] = _time(learner.target_updater.step, repeats)
-    return timings
 
 
-def epoch_timing(config: SMMConfig) -> dict[str, float]:
-    """Run explore_smm for 2 epochs (warm-up = first epoch) and report the second epoch's time split."""
-    cfg = SMMConfig(**{**config.__dict__, "epochs": 2})
-    artifact = explore_smm("square", cfg, run_dir=None, seed=0, progress=False)
-    last = artifact.metrics[-1]
-    return {k: v for k, v in last.items() if k.startswith("time_") or k in ("epoch_time", "updates")}
+def cycle_ms(config: SMMConfig, repeats: int) -> float:
+    """ms per cycle (two replay samples, the SMM reward, the aux and SAC steps) on a 5k-transition buffer."""
+    torch.manual_seed(0)
+    learner = SMMLearner(config, "cpu")
+    sac_replay, aux_replay = make_smm_replay_buffers(learner.reward, 5000, config.batch_size, config.reward_mode)
+    sac_replay.extend(_transitions(5000, config.num_skills))
+
+    def cycle():
+        if config.joint_update:
+            sac_batch = sac_replay.sample()
+            learner.joint_update(aux_replay.sample(), sac_batch)
+        else:
+            learner.aux_update(aux_replay.sample())
+            learner.sac_update(sac_replay.sample())
+    return _ms(cycle, repeats)
+
+
+def floor_ms(config: SMMConfig, repeats: int) -> float:
+    """The same networks' arithmetic in plain torch: forward + backward + one fused Adam step per cycle."""
+    def mlp(sizes):
+        layers = [m for a, b in zip(sizes[:-1], sizes[1:]) for m in (nn.Linear(a, b), nn.ReLU())]
+        return nn.Sequential(*layers[:-1])
+
+    h, k, b = list(config.hidden), config.num_skills, config.batch_size
+    actor, q1, q2 = mlp([2 + k, *h, 4]), mlp([4 + k, *h, 1]), mlp([4 + k, *h, 1])
+    disc, encoder, decoder = mlp([2, *h, k]), mlp([2 + k, *h, 2 * config.vae_code_size]), mlp([config.vae_code_size, *h, 2 + k])
+    params = [p for m in (actor, q1, q2, disc, encoder, decoder) for p in m.parameters()]
+    optimizer = torch.optim.Adam(params, lr=1e-3, fused=True)
+    s, sa, s2 = torch.randn(b, 2 + k), torch.randn(b, 4 + k), torch.randn(b, 2)
+
+    def step():
+        with torch.no_grad():  # the SAC target (actor and twin critics at s') and the recomputed SMM reward
+            actor(s)
+            target = torch.min(q1(sa), q2(sa))
+            disc(s2), decoder(encoder(s)[:, :config.vae_code_size])
+        q_loss = (q1(sa) - target).pow(2).mean() + (q2(sa) - target).pow(2).mean()
+        new = torch.cat([s[:, :2], actor(s)[:, :2], s[:, 2:]], -1)
+        actor_loss = -torch.min(q1(new), q2(new)).mean()
+        aux_loss = disc(s2).logsumexp(-1).mean() + decoder(encoder(s)[:, :config.vae_code_size]).pow(2).mean()
+        optimizer.zero_grad(set_to_none=True)
+        (q_loss + actor_loss + aux_loss).backward()
+        optimizer.step()
+    return _ms(step, repeats)
+
+
+def epoch_seconds(config: SMMConfig, epochs: int) -> float:
+    """Seconds per epoch of explore_smm after the first (warm-up) epoch, square maze."""
+    artifact = explore_smm("square", dataclasses.replace(config, epochs=epochs), seed=0, progress=False)
+    return sum(m["epoch_time"] for m in artifact.metrics[1:]) / max(len(artifact.metrics) - 1, 1)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--repeats", type=int, default=300)
+    parser.add_argument("--epochs", type=int, default=2, help="epochs of explore_smm to time (first = warm-up)")
     parser.add_argument("--shared-policy", action="store_true", help="one conditioned policy network")
-    parser.add_argument("--num-envs", type=int, nargs="+", default=[1, 10])
-    parser.add_argument("--sac-loss", choices=["fused", "torchrl"], default="fused", help="for the epoch timing")
-    parser.add_argument("--repeats", type=int, default=200)
-    parser.add_argument("--skip-epoch", action="store_true", help="only the per-part table")
+    parser.add_argument("--skip-epochs", action="store_true")
     args = parser.parse_args()
-    config = SMMConfig(separate_policies=not args.shared_policy)
-    print(f"policy: {'shared' if args.shared_policy else 'separate (K stacked MLPs)'}, hidden {config.hidden}, "
-          f"batch {config.batch_size}, torch threads {torch.get_num_threads()}\n")
-    print("| part of a cycle | ms per call |\n|---|---|")
-    for name, ms in part_timings(config, args.repeats).items():
+    torch.set_num_threads(1)
+    now = SMMConfig(separate_policies=not args.shared_policy)
+    before = dataclasses.replace(now, policy_routing="dense", joint_update=False)
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"SMM, policy {'shared' if args.shared_policy else 'separate (K heads)'}, hidden {now.hidden}, batch "
+          f"{now.batch_size}, 1 thread, load average {load:.2f} on {os.cpu_count()} cores\n")
+    cycles = {"before": cycle_ms(before, args.repeats), "now": cycle_ms(now, args.repeats),
+              "floor (plain torch)": floor_ms(now, args.repeats)}
+    print("| per cycle (1 env step of updates) | ms |\n|---|---:|")
+    for name, ms in cycles.items():
         print(f"| {name} | {ms:.2f} |")
-    if args.skip_epoch:
+    if args.skip_epochs:
         return
-    print("\n| num_envs | s/epoch | collect | aux (incl. sample) | SAC (incl. sample) | paper budget (50 epochs) |")
-    print("|---|---|---|---|---|---|")
-    for num_envs in args.num_envs:
-        cfg = SMMConfig(separate_policies=not args.shared_policy, num_envs=num_envs, sac_loss=args.sac_loss)
-        t = epoch_timing(cfg)
-        per_epoch = t["epoch_time"]
-        print(f"| {num_envs} | {per_epoch:.2f} | {t.get('time_collect', 0):.2f} | {t.get('time_aux_update', 0):.2f} "
-              f"| {t.get('time_sac_update', 0):.2f} | {per_epoch * 49 / 60:.1f} min (+ warm-up epoch) |")
+    print("\n| setting | s / epoch (1000 env steps) | paper budget (50 epochs) |\n|---|---:|---:|")
+    for name, config in (("before", before), ("now", now)):
+        seconds = epoch_seconds(config, args.epochs)
+        print(f"| {name} | {seconds:.2f} | {seconds * 50 / 60:.1f} min |")
 
 
 if __name__ == "__main__":

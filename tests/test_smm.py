@@ -1,5 +1,6 @@
 """SMM explore stage: mixture actor, FusedSACLoss == SACLoss, VAE loss, SMM reward, replay relabelling, runs."""
 import copy
+import dataclasses
 import math
 
 import pytest
@@ -40,24 +41,26 @@ def test_actor_actions_in_range_and_log_std_clamped():
     assert td["scale"].min() >= math.exp(-20) and td["scale"].max() <= math.exp(2) + 1e-5
 
 
-def test_separate_policies_get_gradients_only_from_their_skill():
-    actor = make_mixture_actor(K, separate_policies=True)
+@pytest.mark.parametrize("routing", ["gather", "dense"])
+def test_separate_policies_get_gradients_only_from_their_skill(routing):
+    actor = make_mixture_actor(K, separate_policies=True, routing=routing)
     td = _transitions(64).exclude("action")
-    td["skill_id"] = torch.full((64,), 1)
+    td["skill_id"] = torch.tensor([1, 3] * 32)  # skills 0 and 2 unused
     td["skill"] = F.one_hot(td["skill_id"], K).float()
     actor(td)["action"].pow(2).sum().backward()
     mixture = actor.module[0].module.net
-    assert isinstance(mixture, SkillMixtureMLP)
+    assert isinstance(mixture, SkillMixtureMLP) and mixture.routing == routing
     for weight in list(mixture.weights) + list(mixture.biases):
-        assert weight.grad[1].abs().sum() > 0
-        others = torch.cat([weight.grad[k].flatten() for k in (0, 2, 3)])
+        assert weight.grad[1].abs().sum() > 0 and weight.grad[3].abs().sum() > 0
+        others = torch.cat([weight.grad[k].flatten() for k in (0, 2)])
         assert torch.equal(others, torch.zeros_like(others))
 
 
-def test_mixture_rows_use_their_own_head():
-    net = SkillMixtureMLP(2, 3, K, hidden=(8, 8))
+@pytest.mark.parametrize("routing", ["gather", "dense"])
+def test_mixture_rows_use_their_own_head(routing):
+    net = SkillMixtureMLP(2, 3, K, hidden=(8, 8), routing=routing)
     x = torch.randn(5, 2)
-    skills = torch.tensor([0, 3, 1, 3, 2])
+    skills = torch.tensor([0, 3, 1, 3, 3])
     out = net(x, F.one_hot(skills, K).float())
     for row, k in enumerate(skills.tolist()):
         h = x[row]
@@ -68,6 +71,20 @@ def test_mixture_rows_use_their_own_head():
         torch.testing.assert_close(out[row], h)
     with pytest.raises(ValueError, match="one-hot"):
         net(x, torch.zeros(5, 3))
+    assert net(x[:0], F.one_hot(skills[:0], K).float()).shape == (0, 3)
+
+
+def test_gathered_and_dense_mixtures_agree_in_values_and_gradients():
+    torch.manual_seed(0)
+    gather = SkillMixtureMLP(2, 4, K, hidden=(32, 32, 32), routing="gather")
+    dense = copy.deepcopy(gather)
+    dense.routing = "dense"
+    x, skills = torch.randn(128, 2), F.one_hot(torch.randint(0, K, (128,)), K).float()
+    torch.testing.assert_close(gather(x, skills), dense(x, skills))
+    gather(x, skills).pow(2).sum().backward()
+    dense(x, skills).pow(2).sum().backward()
+    for a, b in zip(gather.parameters(), dense.parameters()):
+        torch.testing.assert_close(a.grad, b.grad)
 
 
 @pytest.mark.parametrize("separate", [True, False])
@@ -223,7 +240,7 @@ def test_stage_rewards_follow_the_aux_updates():
     """In the stage's own wiring, an aux update changes the rewards the next SAC sample sees."""
 
     torch.manual_seed(0)
-    learner = SMMLearner(SMMConfig(hidden=(32, 32), nu_density=0.0), "cpu")  # deterministic reward
+    learner = SMMLearner(SMMConfig(hidden=(32, 32), nu_density=0.0, joint_update=False), "cpu")  # deterministic reward
     sac_replay, aux_replay = make_smm_replay_buffers(learner.reward, 256, batch_size=256)
     sac_replay.extend(_transitions(256))
     with torch.no_grad():
@@ -243,7 +260,7 @@ def test_value_network_option_trains_a_v_network_sac_v1():
     with pytest.raises(ValueError, match="needs sac_loss='torchrl'"):
         SMMConfig(value_network=True)
     torch.manual_seed(0)
-    learner = SMMLearner(SMMConfig(hidden=(32, 32), value_network=True, sac_loss="torchrl"), "cpu")
+    learner = SMMLearner(SMMConfig(hidden=(32, 32), value_network=True, sac_loss="torchrl", joint_update=False), "cpu")
     sac_replay, _ = make_smm_replay_buffers(learner.reward, 256, batch_size=128)
     sac_replay.extend(_transitions(256))
     value_params = dict(learner.sac_loss.value_network_params.flatten_keys().items())
@@ -254,6 +271,26 @@ def test_value_network_option_trains_a_v_network_sac_v1():
     assert any(not torch.equal(before[k], v) for k, v in value_params.items())  # V moved with the update
     target = dict(learner.sac_loss.target_value_network_params.flatten_keys().items())
     assert set(target) == set(value_params)
+
+
+@pytest.mark.parametrize("value_network", [False, True])
+def test_joint_update_equals_the_aux_and_sac_steps_in_turn(value_network):
+    """With frozen rewards, one backward + one Adam step over both losses is the two steps in a row."""
+    extra = dict(value_network=True, sac_loss="torchrl") if value_network else {}
+    config = SMMConfig(hidden=(32, 32), reward_mode="frozen", **extra)
+    torch.manual_seed(0)
+    joint = SMMLearner(config, "cpu")
+    torch.manual_seed(0)
+    sequential = SMMLearner(dataclasses.replace(config, joint_update=False), "cpu")
+    aux_batch, sac_batch = _transitions(64, seed=1), _transitions(64, seed=2)
+    for _ in range(3):
+        torch.manual_seed(5)
+        joint.joint_update(aux_batch.clone(), sac_batch.clone())
+        torch.manual_seed(5)
+        sequential.aux_update(aux_batch.clone())
+        sequential.sac_update(sac_batch.clone())
+    for (name, a), b in zip(joint.state_dict().items(), sequential.state_dict().values()):
+        torch.testing.assert_close(a, b, msg=name, rtol=1e-5, atol=1e-6)
 
 
 # ------------------------------------------------------------------------------------------ config / artifact

@@ -30,24 +30,33 @@ from tensordict.nn import TensorDictModule
 __all__ = ["SkillMixtureMLP", "GaussianHead", "make_mixture_actor", "make_q_critic", "make_state_value"]
 
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
+#: ``SkillMixtureMLP(routing=...)``: each row through its own head only, or all heads mixed by the skill vector.
+ROUTINGS = ("gather", "dense")
 
 
 class SkillMixtureMLP(nn.Module):
     """K independent ReLU MLPs with stacked weights, one per skill, selected per row by a one-hot skill.
 
     ``forward(observation [*B, I], skill [*B, K]) -> [*B, O]``: row b gets ``MLP_k(observation_b)`` for
-    ``k = argmax skill_b`` (more precisely ``sum_k skill_bk * MLP_k(observation_b)``, so a soft skill vector
-    mixes the heads' outputs). All heads are evaluated with batched matmuls (K x the FLOPs of one
-    MLP, no gather of per-row weight copies); heads a row does not select get an exact zero gradient from it.
+    ``k = argmax skill_b``; heads a row does not select get an exact zero gradient from it.
+
+    ``routing="gather"`` (default) runs each row through its own head only: rows are sorted by skill into a
+    ``[K, m, I]`` block (m = the largest skill count, shorter heads padded with zero rows whose outputs are
+    dropped) and each layer is one batched matmul, about 1/K of the arithmetic of running every head on
+    every row. ``routing="dense"`` runs all heads on all rows and mixes them by the skill vector
+    (``sum_k skill_bk * MLP_k(observation_b)``): K x the arithmetic, but a soft skill vector blends the heads.
     """
 
     def __init__(self, in_features: int, out_features: int, num_skills: int,
-                 hidden: Sequence[int] = (128, 128, 128), device: torch.device | str | None = None) -> None:
+                 hidden: Sequence[int] = (128, 128, 128), device: torch.device | str | None = None,
+                 routing: str = "gather") -> None:
         super().__init__()
         if num_skills < 1:
             raise ValueError(f"num_skills must be >= 1, got {num_skills}")
+        if routing not in ROUTINGS:
+            raise ValueError(f"routing must be one of {ROUTINGS}, got {routing!r}")
         sizes = [in_features, *hidden, out_features]
-        self.num_skills = num_skills
+        self.num_skills, self.routing = num_skills, routing
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
         for fan_in, fan_out in zip(sizes[:-1], sizes[1:]):
@@ -60,15 +69,39 @@ class SkillMixtureMLP(nn.Module):
         if skill.shape[-1] != self.num_skills:
             raise ValueError(f"skill must be [*B, {self.num_skills}] (one-hot), got {tuple(skill.shape)}")
         batch_shape = observation.shape[:-1]
-        x = observation.reshape(1, -1, observation.shape[-1])  # [1, B, I], broadcast over heads
+        flat_obs, flat_skill = observation.reshape(-1, observation.shape[-1]), skill.reshape(-1, self.num_skills)
+        out = self._gathered(flat_obs, flat_skill) if self.routing == "gather" else self._dense(flat_obs, flat_skill)
+        return out.reshape(*batch_shape, out.shape[-1])
+
+    def _layers(self, x: torch.Tensor) -> torch.Tensor:
+        """All K heads on ``x`` ``[K, m, I]`` (or ``[1, m, I]``, broadcast) -> ``[K, m, O]``."""
         last = len(self.weights) - 1
         for i, (w, b) in enumerate(zip(self.weights, self.biases)):
-            x = torch.baddbmm(b, x.expand(self.num_skills, -1, -1) if i == 0 else x, w)  # [K, B, O]
+            x = torch.baddbmm(b, x.expand(self.num_skills, -1, -1) if i == 0 else x, w)
             if i < last:
                 x = torch.relu(x)
-        select = skill.reshape(-1, self.num_skills).transpose(0, 1).unsqueeze(-1).to(x.dtype)  # [K, B, 1]
-        out = (x * select).sum(0)
-        return out.reshape(*batch_shape, out.shape[-1])
+        return x
+
+    def _dense(self, observation: torch.Tensor, skill: torch.Tensor) -> torch.Tensor:
+        x = self._layers(observation.unsqueeze(0))  # [K, B, O]
+        select = skill.transpose(0, 1).unsqueeze(-1).to(x.dtype)  # [K, B, 1]
+        return (x * select).sum(0)
+
+    def _gathered(self, observation: torch.Tensor, skill: torch.Tensor) -> torch.Tensor:
+        """Each row through its own head: sort by skill, pad each head's rows to the largest count."""
+        n, k = observation.shape[0], self.num_skills
+        if n == 0:
+            return observation.new_empty(0, self.weights[-1].shape[-1])
+        skill_id = skill.argmax(-1)
+        counts = torch.bincount(skill_id, minlength=k)
+        width = int(counts.max())  # one host read per call (free on the CPU)
+        order = torch.argsort(skill_id, stable=True)
+        sorted_ids = skill_id.index_select(0, order)
+        rank = torch.arange(n, device=observation.device) - (torch.cumsum(counts, 0) - counts).index_select(0, sorted_ids)
+        slot = sorted_ids * width + rank  # row of the padded [K * width] block
+        block = observation.new_zeros(k * width, observation.shape[-1]).index_copy_(0, slot, observation.index_select(0, order))
+        y = self._layers(block.view(k, width, -1)).reshape(k * width, -1).index_select(0, slot)
+        return y.new_empty(n, y.shape[-1]).index_copy_(0, order, y)
 
 
 class _SharedSkillMLP(nn.Module):
@@ -105,6 +138,7 @@ def make_mixture_actor(
     *,
     hidden: Sequence[int] = (128, 128, 128),
     separate_policies: bool = True,
+    routing: str = "gather",
     action_low: float = -0.95,
     action_high: float = 0.95,
     in_keys: Sequence[str] = ("observation", "skill"),
@@ -114,13 +148,14 @@ def make_mixture_actor(
 
     Reads ``in_keys`` (observation, one-hot skill), writes ``"loc"``, ``"scale"``, ``"action"`` and
     ``"action_log_prob"``. ``separate_policies`` chooses K stacked MLPs (SMM's mixture) or one network
-    conditioned on the one-hot (the reference code). ``hidden=(128,)*3`` follows the reference code,
-    ``(128, 128)`` the paper's Table 4.
+    conditioned on the one-hot (the reference code); ``routing`` how the K policies are evaluated
+    (:class:`SkillMixtureMLP`). ``hidden=(128,)*3`` follows the reference code, ``(128, 128)`` the paper's
+    Table 4.
     """
     if len(in_keys) != 2:
         raise ValueError(f"in_keys must name (observation, skill), got {in_keys!r}")
     if separate_policies:
-        net = SkillMixtureMLP(obs_dim, 2 * action_dim, num_skills, hidden, device=device)
+        net = SkillMixtureMLP(obs_dim, 2 * action_dim, num_skills, hidden, device=device, routing=routing)
     else:
         net = _SharedSkillMLP(obs_dim + num_skills, 2 * action_dim, hidden, device=device)
     spec = Bounded(action_low, action_high, shape=(action_dim,), device=device)

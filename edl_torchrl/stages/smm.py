@@ -68,6 +68,10 @@ class SMMConfig:
     #                                          original code ("torch": torch.optim.Adam's form)
     hidden: tuple[int, ...] = (128, 128, 128)
     separate_policies: bool = True           # K stacked policies (SMM's mixture); False: one conditioned net
+    policy_routing: str = "gather"           # separate policies: each row through its own head ("dense": all
+    #                                          K heads on every row, K x the actor's arithmetic)
+    joint_update: bool = True                # the cycle's aux and SAC steps as one backward + one Adam step
+    #                                          (equal to two steps in a row, see SMMLearner.update)
     nu_discriminator: float = 1.0            # im_params.nu
     nu_density: float = 0.05                 # density_params.nu (square 0.05, tree 1)
     vae_beta: float = 0.5
@@ -206,7 +210,8 @@ def _build_smm_modules(config: SMMConfig, device) -> dict[str, torch.nn.Module]:
 
     K = config.num_skills
     modules = {
-        "actor": make_mixture_actor(K, hidden=config.hidden, separate_policies=config.separate_policies, device=device),
+        "actor": make_mixture_actor(K, hidden=config.hidden, separate_policies=config.separate_policies,
+                                    routing=config.policy_routing, device=device),
         "qvalue": make_q_critic(K, hidden=config.hidden, device=device),
         "discriminator": SkillDiscriminator(K, hidden=config.hidden, device=device),
         "density": VAEDensity(2 + K, code_size=config.vae_code_size, hidden=config.hidden, device=device),
@@ -255,40 +260,61 @@ class SMMLearner(torch.nn.Module):
         self.discriminator_loss = DiscriminatorLoss(self.discriminator, coeff=config.discriminator_coeff)
         self.vae_loss = VAELoss(self.density, beta=config.vae_beta, coeff=config.density_coeff)
         sac_params = [p for p in self.sac_loss.parameters() if p.requires_grad]
-        self.sac_optim = make_adam(sac_params, lr=config.lr, eps=config.adam_eps, form=config.adam)
-        self.aux_optim = make_adam(
-            [{"params": list(self.discriminator.parameters()), "lr": config.discriminator_lr},
-             {"params": list(self.density.parameters()), "lr": config.density_lr}],
-            lr=config.discriminator_lr, eps=config.adam_eps, form=config.adam)
+        groups = [{"params": sac_params, "lr": config.lr},
+                  {"params": list(self.discriminator.parameters()), "lr": config.discriminator_lr},
+                  {"params": list(self.density.parameters()), "lr": config.density_lr}]
+        if config.joint_update:  # one Adam over disjoint parameter groups: the same per-parameter updates
+            self.optimizers = {"optim": make_adam(groups, lr=config.lr, eps=config.adam_eps, form=config.adam)}
+        else:
+            self.optimizers = {"sac_optim": make_adam(groups[:1], lr=config.lr, eps=config.adam_eps, form=config.adam),
+                               "aux_optim": make_adam(groups[1:], lr=config.discriminator_lr, eps=config.adam_eps,
+                                                      form=config.adam)}
         self._stats: dict[str, torch.Tensor] = {}
         self._count = 0
 
     def aux_update(self, batch: TensorDict) -> None:
-        """One step of the discriminator (cross-entropy) and the VAE (beta-VAE loss), one aux optimizer."""
-        disc = self.discriminator_loss(batch)
-        vae = self.vae_loss(batch)
-        loss = disc["loss_discriminator"] + vae["loss_vae"]
-        self.aux_optim.zero_grad(set_to_none=True)
-        loss.backward()
-        self.aux_optim.step()
-        self._accumulate(loss_discriminator=disc["loss_discriminator"], discriminator_accuracy=disc["accuracy"],
-                         loss_vae=vae["loss_vae"], vae_reconstruction=vae["reconstruction"], vae_kl=vae["kl"])
+        """One aux step: discriminator cross-entropy + beta-VAE loss (``joint_update=False``)."""
+        self._step(self._aux_loss(batch), self.optimizers["aux_optim"])
 
     def sac_update(self, batch: TensorDict) -> None:
-        """One SACLoss step (actor + twin critics, one optimizer) and a soft target update."""
+        """One SAC step (actor + twin critics [+ V]) and the soft target update (``joint_update=False``)."""
+        self._step(self._sac_loss(batch), self.optimizers["sac_optim"])
+        self.target_updater.step()
+        self._count += 1
+
+    def joint_update(self, aux_batch: TensorDict, sac_batch: TensorDict) -> None:
+        """The aux step and the SAC step as one backward pass and one Adam step, then the soft target update.
+
+        Their parameters are disjoint and Adam acts per parameter, so this equals ``aux_update`` then
+        ``sac_update`` whenever the SAC batch's rewards do not depend on the aux step: frozen rewards, or
+        recomputed ones sampled before it (rewards of the models as they were at the start of the cycle).
+        """
+        self._step(self._aux_loss(aux_batch) + self._sac_loss(sac_batch), self.optimizers["optim"])
+        self.target_updater.step()
+        self._count += 1
+
+    @staticmethod
+    def _step(loss: torch.Tensor, optimizer) -> None:
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+
+    def _aux_loss(self, batch: TensorDict) -> torch.Tensor:
+        disc, vae = self.discriminator_loss(batch), self.vae_loss(batch)
+        self._accumulate(loss_discriminator=disc["loss_discriminator"], discriminator_accuracy=disc["accuracy"],
+                         loss_vae=vae["loss_vae"], vae_reconstruction=vae["reconstruction"], vae_kl=vae["kl"])
+        return disc["loss_discriminator"] + vae["loss_vae"]
+
+    def _sac_loss(self, batch: TensorDict) -> torch.Tensor:
         out = self.sac_loss(batch)
         loss = out["loss_actor"] + out["loss_qvalue"]
         extra = {}
         if "loss_value" in out.keys():  # SAC v1 (value_network=True): the reference sums all three
             loss = loss + out["loss_value"]
             extra["loss_value"] = out["loss_value"]
-        self.sac_optim.zero_grad(set_to_none=True)
-        loss.backward()
-        self.sac_optim.step()
-        self.target_updater.step()
         self._accumulate(loss_actor=out["loss_actor"], loss_qvalue=out["loss_qvalue"], entropy=out["entropy"],
                          reward=batch.get(("next", "reward")).mean(), **extra)
-        self._count += 1
+        return loss
 
     def _accumulate(self, **values: torch.Tensor) -> None:
         for name, value in values.items():
@@ -436,8 +462,8 @@ class SMMRun:
         self.start_epoch, self.env_seed = 0, seed
         self.checkpoint = self.run / CHECKPOINT_FILE if self.run is not None else None
         if resume and self.checkpoint is not None and self.checkpoint.exists():
-            stored = load_checkpoint(self.checkpoint, learner=self.learner, sac_optim=self.learner.sac_optim,
-                                     aux_optim=self.learner.aux_optim, restore_global_rng=True)
+            stored = load_checkpoint(self.checkpoint, learner=self.learner, **self.learner.optimizers,
+                                     restore_global_rng=True)
             self.start_epoch = int(stored["epoch"])
             self.replay.extend(load_states(self.run / "replay_buffer", device)[: int(stored["buffer_size"])])
             self.artifact.metrics = list(stored["metrics"])
@@ -478,10 +504,8 @@ class SMMRun:
             env_steps += batch.numel()
             if len(self.replay) >= config.warmup_steps:
                 for _ in range(config.num_envs * config.updates_per_step):
-                    with timer("aux_update"):
-                        self.learner.aux_update(self.aux_replay.sample())
-                    with timer("sac_update"):
-                        self.learner.sac_update(self.replay.sample())
+                    with timer("update"):
+                        self._update()
             bar.update(batch.numel())
             if env_steps % config.steps_per_epoch == 0:
                 epoch += 1
@@ -491,6 +515,14 @@ class SMMRun:
                 epoch_start = time.perf_counter()
         collector.shutdown()
         bar.close()
+
+    def _update(self) -> None:
+        if self.config.joint_update:  # the SAC batch first: its recomputed rewards precede the aux step
+            sac_batch = self.replay.sample()
+            self.learner.joint_update(self.aux_replay.sample(), sac_batch)
+        else:  # the reference's order: aux step, then a SAC batch rewarded by the updated models
+            self.learner.aux_update(self.aux_replay.sample())
+            self.learner.sac_update(self.replay.sample())
 
     def end_epoch(self, epoch: int, env_steps: int, seconds: float, timer, logger) -> dict[str, float]:
         """Metrics of the buffer, state snapshots every ``save_states_every`` epochs, metrics.json, checkpoint."""
@@ -511,8 +543,8 @@ class SMMRun:
             self.run.update_metrics({"per_epoch": {key: [m.get(key) for m in self.artifact.metrics]
                                                    for key in self.artifact.metrics[-1]}})
             save_states(storage[:size], self.run / "replay_buffer")
-            save_checkpoint(self.checkpoint, learner=self.learner, sac_optim=self.learner.sac_optim,
-                            aux_optim=self.learner.aux_optim, epoch=epoch, metrics=self.artifact.metrics,
+            save_checkpoint(self.checkpoint, learner=self.learner, **self.learner.optimizers, epoch=epoch,
+                            metrics=self.artifact.metrics,
                             buffer_size=size, snapshots={str(e): str(Path(p).relative_to(self.run.path))
                                                          for e, p in self.artifact.snapshots.items()})
         log_scalars(logger, metrics, step=env_steps, prefix="train/")
