@@ -141,12 +141,6 @@ class FusedSACLoss(SACLoss):
         self._q_keys = [(("module", str(i), "weight"), ("module", str(i), "bias")) for i in linear_ids]
         self._q_in_keys = list(qvalue_network.in_keys)
 
-    def _apply(self, fn, *args, **kwargs):
-        out = super()._apply(fn, *args, **kwargs)
-        # .to(device) replaces the parameter tensors: bind the actor module to the moved ones
-        self.actor_network_params.to_module(self.actor_network)
-        return out
-
     def _q_layers(self, params) -> list[tuple[torch.Tensor, torch.Tensor]]:
         return [(params.get(w), params.get(b)) for w, b in self._q_keys]
 
@@ -181,7 +175,17 @@ class FusedSACLoss(SACLoss):
         keys = self.tensor_keys
         action_key = keys.action
         next_td = tensordict.get("next")
-        alpha = self._alpha
+        with torch.no_grad():  # SACLoss's alpha: exp(log_alpha), log_alpha clamped to its bounds if it has any
+            log_alpha = self.log_alpha
+            if self.min_log_alpha is not None or self.max_log_alpha is not None:
+                log_alpha = log_alpha.clamp(self.min_log_alpha, self.max_log_alpha)
+            alpha = log_alpha.exp()
+        with self.actor_network_params.to_module(self.actor_network):  # the loss's own actor parameters
+            return self._losses(tensordict, next_td, alpha)
+
+    def _losses(self, tensordict: TensorDictBase, next_td: TensorDictBase, alpha: torch.Tensor) -> TensorDictBase:
+        keys = self.tensor_keys
+        action_key = keys.action
         with torch.no_grad():
             next_inputs = [next_td.get(k) for k in self._actor_in_keys]
             next_action, next_log_prob = self._sample(next_inputs)
@@ -203,7 +207,9 @@ class FusedSACLoss(SACLoss):
         new_q_inputs = [new_action if k == action_key else tensordict.get(k) for k in self._q_in_keys]
         actor_value = self._twin_q(detached, new_q_inputs).min(0)[0]
         loss_actor = (alpha * log_prob - actor_value).mean()
-        loss_alpha = self._alpha_loss(log_prob.detach()).mean()
+        target_entropy = self.target_entropy
+        loss_alpha = (-self.log_alpha * (log_prob.detach() + target_entropy) if target_entropy is not None
+                      else torch.zeros_like(log_prob)).mean()
         tensordict.set(keys.priority, (prediction.detach() - target).abs().max(0)[0])
         return TensorDict(loss_actor=loss_actor, loss_qvalue=loss_qvalue, loss_alpha=loss_alpha,
                           alpha=alpha, entropy=-log_prob.detach().mean(), batch_size=[])
