@@ -125,6 +125,9 @@ FLAGS: list[Flag] = [
        "original) or unclipped (signed, an ablation)", lambda: ("rectified", "signed")),
     _F("EDLOptions", "oracle_starts", "--oracle-starts", "sr: share of training sibling pairs starting at oracle "
        "states instead of the start cell (0 = the original; evaluation always starts in the start cell)", minimum=0),
+    _F("EDLOptions", "prior_region", "--prior-region", "a user prior over behaviours: only states in the box "
+       "xmin,xmax,ymin,ymax feed the Discover stage (oracle: rejection sampling; SMM: filtered), so every skill's "
+       "goal lies there"),
     _F("MIOptions", "maze", "--maze", "maze (short or the original's name)", _mazes),
     _F("MIOptions", "skills", "--skills", "number of skills K", minimum=2),
     _F("SMMOptions", "maze", "--maze", "maze (short or the original's name)", _mazes),
@@ -260,7 +263,22 @@ def edl_parser(description: str | None = None, **defaults: Any) -> RecipeArgumen
     p.add_check(lambda a: "--reward posterior needs a VQ-VAE; --centroids gives goals only"
                 if a.centroids is not None and a.reward == "posterior" else None)
     p.add_check(lambda a: "--smm-buffer applies to --explore smm" if a.smm_buffer and a.explore != "smm" else None)
+    p.add_check(_check_region)
+    p.add_check(lambda a: "--prior-region applies to explored states; --centroids gives the goals itself"
+                if a.prior_region and a.centroids else None)
     return p
+
+
+def _check_region(args) -> str | None:
+    from edl_torchrl.pipelines.options import parse_box
+
+    if args.prior_region is None:
+        return None
+    try:
+        parse_box(args.prior_region)
+    except ValueError as err:
+        return f"--prior-region: {err}"
+    return None
 
 
 def mi_parser(description: str | None = None) -> RecipeArgumentParser:

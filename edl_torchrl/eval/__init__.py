@@ -1,5 +1,6 @@
 """Skill evaluation: metrics, plots, batched skill rollouts, and the Learn stage's per-epoch evaluators."""
 from .evaluators import EDLEvaluator, SkillEvaluator, skill_metrics
+from .interpolation import interpolate_skills, plot_interpolation_grid
 from .metrics import (
     cell_coverage,
     final_state_spread,
@@ -28,6 +29,8 @@ from .plots import (
 from .rollouts import EXPLORATION_TYPES, SkillRollouts, rollout_skills
 
 __all__ = [
+    "interpolate_skills",
+    "plot_interpolation_grid",
     "EDLEvaluator",
     "SkillEvaluator",
     "skill_metrics",

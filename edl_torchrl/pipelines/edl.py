@@ -36,18 +36,25 @@ def explore_states(options: EDLOptions, maze, runner: StageRunner, run: RunOptio
     SMM run directory or a states memmap; without it SMM is trained here into ``explore_smm/``)."""
     from edl_torchrl.stages import SMMArtifact, SMMConfig, explore_oracle, explore_smm, load_states, save_states
 
+    prior = options.prior()
+
     def compute():
         if options.explore == "oracle":
-            return explore_oracle(maze, options.num_samples, generator=torch.Generator().manual_seed(run.seed))
+            return explore_oracle(maze, options.num_samples, predicate=prior,
+                                  generator=torch.Generator().manual_seed(run.seed))
         source = Path(options.smm_buffer) if options.smm_buffer else None
         if source is not None and not (source / "smm_artifact.json").exists():
-            return load_states(source)  # a states memmap
-        if source is not None:
-            smm = SMMArtifact.load(source, load_modules=False)
+            states = load_states(source)  # a states memmap
+        elif source is not None:
+            states = SMMArtifact.load(source, load_modules=False).states(options.smm_epoch)
         else:
-            smm = explore_smm(maze, SMMConfig.for_maze(options.maze), run_dir=runner.run / "explore_smm",
-                              device=run.device, seed=run.seed, progress=run.progress)
-        return smm.states(options.smm_epoch)
+            states = explore_smm(maze, SMMConfig.for_maze(options.maze), run_dir=runner.run / "explore_smm",
+                                 device=run.device, seed=run.seed, progress=run.progress).states(options.smm_epoch)
+        if prior is not None:  # the user prior over behaviours: keep the explored states inside it
+            states = states[prior(states["observation"])]
+            if states.shape[0] < 2:
+                raise ValueError(f"--prior-region {options.prior_region} keeps {states.shape[0]} explored states")
+        return states
 
     def computed_and_saved():
         states = compute()

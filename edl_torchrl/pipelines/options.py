@@ -36,10 +36,30 @@ class EDLOptions:
     skill_prior: str = "used"
     anti_goal: str = "rectified"
     oracle_starts: float = 0.0
+    prior_region: str | None = None
 
     @property
     def sibling_rivalry(self) -> bool:
         return self.reward == "sr"
+
+    def prior(self):
+        """The user prior over states (``prior_region`` "xmin,xmax,ymin,ymax"), or None."""
+        if self.prior_region is None:
+            return None
+        from edl_torchrl.stages import box_prior
+
+        return box_prior(*parse_box(self.prior_region))
+
+
+def parse_box(text: str) -> tuple[float, float, float, float]:
+    """``"xmin,xmax,ymin,ymax"`` -> four floats (ValueError naming the problem)."""
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise ValueError(f"a region is xmin,xmax,ymin,ymax (four numbers), got {text!r}") from None
+    if len(values) != 4 or not (values[0] < values[1] and values[2] < values[3]):
+        raise ValueError(f"a region is xmin,xmax,ymin,ymax with xmin < xmax and ymin < ymax, got {text!r}")
+    return values
 
 
 @dataclass

@@ -1,6 +1,7 @@
 """Stages: plain functions taking components and a dataclass config, returning an artifact with save/load."""
 from edl_torchrl.stages.discovery import DiscoverArtifact, DiscoverConfig, FixedCentroids, as_states, discover
-from edl_torchrl.stages.exploration import check_memmap, explore_oracle, explore_random, load_states, save_states
+from edl_torchrl.stages.exploration import (box_prior, check_memmap, explore_oracle, explore_random, load_states,
+                                           save_states)
 from edl_torchrl.stages.smm import SMMArtifact, SMMConfig, SMMLearner, explore_smm, make_smm_replay_buffers
 from edl_torchrl.stages.learn_components import (
     AdvantageEstimator,
@@ -49,5 +50,6 @@ __all__ = [
     "make_smm_replay_buffers",
     "save_states",
     "check_memmap",
+    "box_prior",
     "SMMLearner",
 ]

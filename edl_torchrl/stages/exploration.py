@@ -20,7 +20,21 @@ from typing import Callable
 import torch
 from tensordict import TensorDict
 
-__all__ = ["check_memmap", "explore_oracle", "explore_random", "load_states", "save_states"]
+__all__ = ["box_prior", "check_memmap", "explore_oracle", "explore_random", "load_states", "save_states"]
+
+
+def box_prior(xmin: float, xmax: float, ymin: float, ymax: float) -> Callable[[torch.Tensor], torch.Tensor]:
+    """A user prior over behaviours as a region of the state space: ``states [M, 2] -> [M] bool``, True inside
+    ``[xmin, xmax] x [ymin, ymax]``; pass it to :func:`explore_oracle` (rejection sampling) or filter other
+    explored states with it, so that the Discover stage only places skills there."""
+    if not (xmin < xmax and ymin < ymax):
+        raise ValueError(f"a prior box needs xmin < xmax and ymin < ymax, got {(xmin, xmax, ymin, ymax)}")
+
+    def inside(states: torch.Tensor) -> torch.Tensor:
+        x, y = states[..., 0], states[..., 1]
+        return (x >= xmin) & (x <= xmax) & (y >= ymin) & (y <= ymax)
+    inside.box = (float(xmin), float(xmax), float(ymin), float(ymax))
+    return inside
 
 
 def explore_oracle(

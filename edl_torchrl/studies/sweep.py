@@ -29,11 +29,14 @@ from typing import Any
 
 from edl_torchrl.cli import RECIPES, RecipeArgumentError, recipe_parser
 
-__all__ = ["SweepError", "SweepSpec", "Trial", "parse_grid", "plan_trials", "run_sweep", "default_sweep_dir"]
+__all__ = ["SEED_PLACEHOLDER", "SweepError", "SweepSpec", "Trial", "default_sweep_dir", "parse_grid", "plan_trials",
+           "run_sweep", "run_sweeps"]
 
 SPEC_FILE = "sweep.json"
 DONE_FILE = "trial_done.json"
 LOG_FILE = "trial.log"
+#: In a flag value, replaced by each trial's seed (per-seed inputs, e.g. ``--smm-buffer runs/smm/seed_{seed}``).
+SEED_PLACEHOLDER = "{seed}"
 #: Flags the sweep sets itself on every trial.
 RESERVED_FLAGS = ("--seed", "--out", "--no-progress")
 RECIPES_DIR = Path(__file__).resolve().parents[2] / "recipes"
@@ -181,7 +184,8 @@ def plan_trials(spec: SweepSpec, out: str | os.PathLike) -> list[Trial]:
         dirs.add(directory)
         for seed in spec.seeds:
             run_dir = Path(out) / directory / f"seed_{seed}"
-            argv = (*spec.extra, *flags, "--seed", str(seed), "--out", str(run_dir), "--no-progress")
+            per_seed = [a.replace(SEED_PLACEHOLDER, str(seed)) for a in (*spec.extra, *flags)]
+            argv = (*per_seed, "--seed", str(seed), "--out", str(run_dir), "--no-progress")
             try:
                 parser.check(argv)
             except RecipeArgumentError as err:
@@ -274,8 +278,8 @@ def _final_scalars(run_dir: Path) -> dict[str, float]:
 class _Progress:
     """One line per finished trial, with the overall ETA (a Ray Tune callback, built lazily)."""
 
-    def __init__(self, total: int, done_before: int, concurrency: int) -> None:
-        self.total, self.done, self.concurrency = total, done_before, max(1, concurrency)
+    def __init__(self, total: int, done_before: int, concurrency: int, name: str = "sweep") -> None:
+        self.total, self.done, self.concurrency, self.name = total, done_before, max(1, concurrency), name
         self.durations: list[float] = []
         self.started: dict[str, float] = {}
         self.failed: list[str] = []
@@ -300,7 +304,7 @@ class _Progress:
         shown = ", ".join(f"{k} {result[k]:.3g}" for k in ("cell_coverage", "skills_outside_by_mean",
                                                             "skills_reaching_goal", "mean_return") if k in result)
         status = "FAILED (see its trial.log)" if error else f"{_minutes(seconds)}{', ' + shown if shown else ''}"
-        print(f"sweep: {self.done}/{self.total} done | {label}: {status}{eta}", flush=True)
+        print(f"{self.name}: {self.done}/{self.total} done | {label}: {status}{eta}", flush=True)
 
     def callback(self):
         from ray import tune
@@ -375,32 +379,47 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike | None = None, *, address:
     trials failed (the others finish first).
     """
     out = Path(out) if out is not None else default_sweep_dir(spec)
-    trials = plan_trials(spec, out)
-    record = check_directory(spec, out)
-    pending = [t for t in trials if not t.finished]
-    intro = f"sweep: {spec.recipe}, {len(trials)} trials in {out} ({len(trials) - len(pending)} already finished)"
+    run_sweeps([(spec, out)], address=address, cpus_per_trial=cpus_per_trial, gpus_per_trial=gpus_per_trial)
+    return out
+
+
+def run_sweeps(sweeps, *, address: str | None = None, cpus_per_trial: float = 1.0, gpus_per_trial: float = 0.0,
+               name: str = "sweep") -> None:
+    """Run several ``(SweepSpec, out)`` sweeps as one Ray Tune run: their trials share the cluster (e.g. the
+    runs of one paper figure, whatever their recipes). Checks, resume and progress as :func:`run_sweep`."""
+    plans = []
+    for spec, out in sweeps:
+        out = Path(out)
+        trials = plan_trials(spec, out)
+        plans.append((spec, out, trials, check_directory(spec, out)))
+    total = sum(len(trials) for _, _, trials, _ in plans)
+    pending = [(spec, t) for spec, _, trials, _ in plans for t in trials if not t.finished]
+    intro = (f"{name}: {', '.join(sorted({spec.recipe for spec, *_ in plans}))}, {total} trials "
+             f"({total - len(pending)} already finished)")
     if not pending:
         print(intro, flush=True)
-        return out
+        return
     os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")  # our one line per trial instead of Tune's tables
     import ray
     from ray import tune
 
     concurrency = connect_ray(address, cpus_per_trial, gpus_per_trial)
     print(f"{intro}; {int(concurrency)} at a time", flush=True)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / SPEC_FILE).write_text(json.dumps(record.to_json(), indent=1))
-    progress = _Progress(len(trials), len(trials) - len(pending), int(min(concurrency, len(pending))))
-    script = str(RECIPES_DIR / RECIPES[spec.recipe][0])
-    configs = [{"script": script, "argv": list(t.argv), "run_dir": str(t.run_dir.resolve()), "label": t.label,
-                "cwd": os.getcwd()} for t in pending]
+    for _, out, _, record in plans:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / SPEC_FILE).write_text(json.dumps(record.to_json(), indent=1))
+    progress = _Progress(total, total - len(pending), int(min(concurrency, len(pending))), name)
+    configs = [{"script": str(RECIPES_DIR / RECIPES[spec.recipe][0]), "argv": list(t.argv),
+                "run_dir": str(t.run_dir.resolve()), "label": f"{spec.recipe} {t.label}" if len(plans) > 1 else t.label,
+                "cwd": os.getcwd()} for spec, t in pending]
     trainable = tune.with_resources(_ray_trial, {"cpu": cpus_per_trial, "gpu": gpus_per_trial})
+    storage = (plans[0][1] / "_ray").resolve()
     tuner = tune.Tuner(
         trainable,
         param_space={"trial": tune.grid_search(configs)},
         tune_config=tune.TuneConfig(reuse_actors=True),
-        run_config=tune.RunConfig(name=time.strftime("run-%Y%m%d-%H%M%S"), storage_path=str((out / "_ray").resolve()),
-                                  verbose=0, callbacks=[progress.callback()]),
+        run_config=tune.RunConfig(name=time.strftime("run-%Y%m%d-%H%M%S"), storage_path=str(storage), verbose=0,
+                                  callbacks=[progress.callback()]),
     )
     try:
         tuner.fit()
@@ -408,4 +427,3 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike | None = None, *, address:
         ray.shutdown()
     if progress.failed:
         raise RuntimeError(f"{len(progress.failed)} trial(s) failed: {'; '.join(progress.failed)}; see their trial.log")
-    return out

@@ -1,0 +1,39 @@
+"""The paper's figures, one command each: ``run_figure("fig3", seeds=3)`` trains what the figure needs as
+Ray Tune sweeps of the recipes (resumable: finished runs are kept), then writes ``<out>/<figure>.png`` and
+``<out>/<figure>.json`` (the numbers shown, with CIs over seeds)."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from edl_torchrl.paper.plans import DEFAULTS, FIGURES, figure_runs, run_dir
+
+__all__ = ["DEFAULTS", "FIGURES", "run_figure", "run_dir"]
+
+
+def run_figure(figure: str, *, seeds: int | None = None, epochs: int | None = None, out: str | Path = "runs/paper",
+               address: str | None = None, recipe_flags: dict[str, list[str]] | None = None) -> dict:
+    """Train (or resume) ``figure``'s runs, then draw it; returns the figure's numbers. ``recipe_flags``
+    (recipe -> flags) adds flags to every run of that recipe (e.g. smaller budgets)."""
+    from edl_torchrl.eval import save_figure
+    from edl_torchrl.paper.figures import BUILDERS
+    from edl_torchrl.studies import run_sweeps
+    from edl_torchrl.utils import to_jsonable
+
+    if figure not in DEFAULTS:
+        raise ValueError(f"unknown figure {figure!r}; choose one of {', '.join(FIGURES)}")
+    default_seeds, default_epochs, what = DEFAULTS[figure]
+    seeds, epochs, out = seeds or default_seeds, epochs or default_epochs, Path(out)
+    if seeds < 1 or (epochs < 1 and default_epochs):
+        raise ValueError(f"--seeds and --epochs must be >= 1, got {seeds}, {epochs}")
+    plans = figure_runs(figure, out, epochs)
+    for phase in sorted({p.phase for p in plans}):
+        sweeps = [(p.spec(tuple(range(seeds)), (recipe_flags or {}).get(p.recipe, ())), out / "runs" / p.maze / p.name)
+                  for p in plans if p.phase == phase]
+        run_sweeps(sweeps, address=address, name=f"{figure} (phase {phase + 1})")
+    fig, numbers = BUILDERS[figure](out, list(range(seeds)))
+    numbers = {"figure": figure, "shows": what, "seeds": seeds, "epochs": epochs or None, **numbers,
+               "runs": sorted({str(run_dir(out, p.maze, p.name, 0).parent.parent) for p in plans})}
+    save_figure(fig, out / f"{figure}.png")
+    (out / f"{figure}.json").write_text(json.dumps(to_jsonable(numbers, strict=False), indent=1))
+    return numbers

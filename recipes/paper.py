@@ -1,0 +1,41 @@
+"""The paper's figures, one command each, trained from scratch (resumable with the same --out).
+
+    python recipes/paper.py fig3                     # default budget (about 30 min or less on 2 CPU cores)
+    python recipes/paper.py fig3 --seeds 3 --epochs 50   # the paper's budget
+    python recipes/paper.py fig6                     # Appendix A, exact: no training
+
+Figures: fig2 (square maze: reverse MI, forward MI, EDL with oracle and with SMM states), fig3 (corridor:
+how much each method's skills depend on the start state), fig4 (tree maze, and EDL with a prior over the
+left half), fig6 (Appendix A: rewards of known vs novel states), fig7 (forward MI's goal states vs EDL's
+centroids), fig8 / fig9 (forward-MI reward landscapes / reverse-MI posteriors with rollouts), fig11 (EDL skill
+interpolation). Runs go to ``<out>/runs/<maze>/<run>/default/seed_<s>`` (Ray Tune sweeps of the recipes,
+shared between figures: fig7, 8, 9 and 11 reuse the same bottleneck runs); ``<out>/<figure>.png`` and
+``<out>/<figure>.json`` hold the figure and its numbers (mean and 95 % CI over seeds where several ran).
+"""
+import argparse
+import json
+
+import torch
+
+from edl_torchrl.paper import DEFAULTS, FIGURES, run_figure
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("figure", choices=FIGURES,
+                        help="; ".join(f"{f}: {what} (default {s} seed(s), {e} epochs)" for f, (s, e, what) in DEFAULTS.items()))
+    parser.add_argument("--seeds", type=int, default=None, help="seeds 0..N-1 (default: the figure's)")
+    parser.add_argument("--epochs", type=int, default=None, help="Learn epochs of every run (default: the figure's)")
+    parser.add_argument("--out", default="runs/paper")
+    parser.add_argument("--address", default=None, help="a running Ray cluster (default: start one here)")
+    args = parser.parse_args(argv)
+    if (args.seeds is not None and args.seeds < 1) or (args.epochs is not None and args.epochs < 1):
+        parser.error("--seeds and --epochs must be >= 1")
+    torch.set_num_threads(1)
+    numbers = run_figure(args.figure, seeds=args.seeds, epochs=args.epochs, out=args.out, address=args.address)
+    print(json.dumps({k: v for k, v in numbers.items() if k not in ("reverse", "forward")}, indent=1)[:3000])
+    return numbers
+
+
+if __name__ == "__main__":
+    main()
