@@ -16,7 +16,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 __all__ = ["FLAGS", "RECIPES", "Flag", "RecipeArgumentError", "RecipeArgumentParser", "build_config", "check_args",
-           "config_values", "edl_parser", "make_parser", "mi_parser", "recipe_parser", "smm_parser"]
+           "config_values", "downstream_parser", "edl_parser", "make_parser", "mi_parser", "recipe_parser", "smm_parser"]
 
 
 class RecipeArgumentError(ValueError):
@@ -129,8 +129,20 @@ FLAGS: list[Flag] = [
        "xmin,xmax,ymin,ymax feed the Discover stage (oracle: rejection sampling; SMM: filtered), so every skill's "
        "goal lies there"),
     _F("MIOptions", "maze", "--maze", "maze (short or the original's name)", _mazes),
-    _F("MIOptions", "skills", "--skills", "number of skills K", minimum=2),
+    _F("MIOptions", "skills", "--num-skills", "number of skills K", minimum=2),
     _F("SMMOptions", "maze", "--maze", "maze (short or the original's name)", _mazes),
+    _F("DownstreamOptions", "task", "--task", "the sparse-reward task (edl_torchrl.downstream.TASKS)",
+       _choices("edl_torchrl.downstream.tasks", "TASKS")),
+    _F("DownstreamOptions", "skills", "--skills", "a finished EDL or MI run directory whose skills the "
+       "meta-controller chooses from"),
+    _F("DownstreamOptions", "flat", "--flat", "train flat PPO on maze actions instead (the no-skills baseline)",
+       switch=True),
+    _F("DownstreamOptions", "skill_steps", "--skill-steps", "maze steps per skill call (H; a flat episode lasts "
+       "max calls x H steps)", minimum=1),
+    _F("DownstreamOptions", "max_calls", "--max-calls", "skill calls per episode (default: the task's)", minimum=1),
+    _F("DownstreamOptions", "eval_episodes", "--eval-episodes", "episodes per evaluation", minimum=1),
+    _F("DownstreamOptions", "skill_exploration", "--skill-exploration", "how the frozen skills act: sample "
+       "(random, as they were evaluated) or their mode", lambda: ("random", "mode")),
     # Learn stage (LearnConfig)
     _F("LearnConfig", "epochs", "--epochs", "training epochs (the paper's budget: 50)", minimum=1),
     _F("LearnConfig", "updates_per_epoch", "--updates-per-epoch", "PPO batches per epoch", minimum=1),
@@ -168,11 +180,11 @@ FLAGS: list[Flag] = [
 
 
 def _config_classes() -> dict[str, type]:
-    from edl_torchrl.pipelines.options import EDLOptions, MIOptions, RunOptions, SMMOptions
+    from edl_torchrl.pipelines.options import DownstreamOptions, EDLOptions, MIOptions, RunOptions, SMMOptions
     from edl_torchrl.stages import DiscoverConfig, LearnConfig, SMMConfig
 
-    return {c.__name__: c for c in (RunOptions, EDLOptions, MIOptions, SMMOptions, LearnConfig, DiscoverConfig,
-                                    SMMConfig)}
+    return {c.__name__: c for c in (RunOptions, EDLOptions, MIOptions, SMMOptions, DownstreamOptions, LearnConfig,
+                                    DiscoverConfig, SMMConfig)}
 
 
 def _flag_for(name: str, config: str) -> Flag:
@@ -296,12 +308,26 @@ def smm_parser(description: str | None = None) -> RecipeArgumentParser:
     return p
 
 
+#: The downstream recipe's budget, 10 epochs x 10 batches x 50 episodes (1M maze steps at 4 calls of 50 steps),
+#: and PyTorch's Adam (the controllers are not the reference's; its eps-before-bias-correction form slows them).
+DOWNSTREAM_DEFAULTS = {"epochs": 10, "updates_per_epoch": 10, "adam": "torch"}
+
+
+def downstream_parser(description: str | None = None) -> RecipeArgumentParser:
+    """Flags of ``recipes/downstream.py``: ``--skills RUN`` or ``--flat``, the task and the PPO budget."""
+    p = make_parser(description, ["RunOptions", "DownstreamOptions", "LearnConfig"], defaults=DOWNSTREAM_DEFAULTS)
+    p.add_check(lambda a: "give --skills RUN_DIR (a trained skills run) or --flat, not both"
+                if bool(a.skills) == bool(a.flat) else None)
+    return p
+
+
 RECIPES.update({
     "edl": ("edl.py", lambda: edl_parser()),
     "edl_bottleneck": ("edl_bottleneck.py", lambda: edl_parser(maze="bottleneck", reward="sr", explore="oracle")),
     "reverse_mi": ("reverse_mi.py", lambda: mi_parser()),
     "forward_mi": ("forward_mi.py", lambda: mi_parser()),
     "smm": ("smm.py", lambda: smm_parser()),
+    "downstream": ("downstream.py", lambda: downstream_parser()),
 })
 
 

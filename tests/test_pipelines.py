@@ -194,7 +194,7 @@ def test_smm_flags_and_tiny_run(tmp_path):
 def test_recipe_scripts_run_as_a_user_runs_them(tmp_path):
     """Every recipe answers --help; figure1.py trains its three tiny runs, then reuses them."""
     for script in ("edl.py", "edl_bottleneck.py", "reverse_mi.py", "forward_mi.py", "smm.py", "sr_skill_stats.py",
-                   "sweep.py"):
+                   "sweep.py", "downstream.py"):
         done = subprocess.run([sys.executable, str(ROOT / "recipes" / script), "--help"], capture_output=True, text=True)
         assert done.returncode == 0 and "usage" in done.stdout, (script, done.stderr[-500:])
     dirs = {m: tmp_path / m for m in ("fmi", "rmi", "edl")}

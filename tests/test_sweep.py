@@ -13,8 +13,8 @@ TINY_MI = ("--maze", "square", "--epochs", "2", "--updates-per-epoch", "2", "--b
 
 
 def test_grid_parsing_and_trial_plan(tmp_path):
-    grid = parse_grid(["adam=original,torch", "--skills=4,6"])
-    assert grid == (("--adam", ("original", "torch")), ("--skills", ("4", "6")))
+    grid = parse_grid(["adam=original,torch", "--num-skills=4,6"])
+    assert grid == (("--adam", ("original", "torch")), ("--num-skills", ("4", "6")))
     spec = SweepSpec("reverse_mi", seeds=(0, 1), grid=grid, extra=TINY_MI)
     trials = plan_trials(spec, tmp_path)
     assert len(trials) == 8 and len({t.run_dir for t in trials}) == 8

@@ -23,6 +23,7 @@ from .plots import (
     plot_skill_panels,
     plot_skills,
     plot_states,
+    plot_task_episodes,
     save_figure,
     skill_colors,
 )
@@ -52,6 +53,7 @@ __all__ = [
     "plot_skills",
     "plot_skill_panels",
     "plot_states",
+    "plot_task_episodes",
     "plot_reward_landscapes",
     "plot_curves",
     "plot_skill_epochs",

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 from matplotlib.axes import Axes
 from matplotlib.collections import LineCollection
+from matplotlib.patches import Circle
 from matplotlib.colors import to_rgba_array
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
@@ -185,6 +186,31 @@ def plot_states(
     pts = _numpy(states).reshape(-1, 2)
     ax = plot_maze(maze, ax)
     ax.scatter(pts[:, 0], pts[:, 1], color=color, alpha=alpha, s=s, linewidths=0, rasterized=len(pts) > 5000)
+    if title:
+        ax.set_title(title)
+    return ax
+
+
+def plot_task_episodes(
+    maze,
+    paths: Tensor,
+    reached: Tensor,
+    goal: Sequence[float],
+    radius: float,
+    ax: Axes | None = None,
+    *,
+    max_episodes: int = 40,
+    title: str | None = None,
+) -> Axes:
+    """Episodes ``[E, L, 2]`` (NaN after an episode's end) over the maze and the goal region: those that
+    reached it in green, the others in grey (at most ``max_episodes``)."""
+    ax = plot_maze(maze, ax)
+    ax.add_patch(Circle(tuple(float(g) for g in goal), radius, color="tab:red", alpha=0.25, zorder=1))
+    pts, hit = _numpy(paths)[:max_episodes], _numpy(reached)[:max_episodes].astype(bool)
+    for episode, success in zip(pts, hit):
+        ax.plot(episode[:, 0], episode[:, 1], color="tab:green" if success else "0.55",
+                alpha=0.8 if success else 0.35, linewidth=0.8, zorder=2 if success else 1.5)
+    ax.plot(pts[:, 0, 0], pts[:, 0, 1], "k.", markersize=4, zorder=3)
     if title:
         ax.set_title(title)
     return ax

@@ -3,6 +3,7 @@ from edl_torchrl.modules.actors import (
     ConcatMLP,
     RunningNormalizer,
     make_beta_actor,
+    make_categorical_actor,
     make_value_critic,
 )
 from edl_torchrl.modules.discriminators import GaussianSkillModel, SkillDiscriminator
@@ -14,6 +15,7 @@ from edl_torchrl.modules.vae import VAEDensity
 
 register_builder("make_beta_actor", make_beta_actor)
 register_builder("make_value_critic", make_value_critic)
+register_builder("make_categorical_actor", make_categorical_actor)
 register_builder("SkillDiscriminator", SkillDiscriminator)
 register_builder("GaussianSkillModel", GaussianSkillModel)
 
@@ -25,6 +27,7 @@ __all__ = [
     "ScaledBeta",
     "SkillDiscriminator",
     "make_beta_actor",
+    "make_categorical_actor",
     "make_value_critic",
     "VQVAE",
     "DatasetNormalizer",

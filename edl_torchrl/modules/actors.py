@@ -3,6 +3,8 @@
 * :func:`make_beta_actor`: a ``ProbabilisticActor`` with a :class:`ScaledBeta` head reading
   ``("observation", "skill")`` (concentrations softplus + 1.05, §3.4);
 * :func:`make_value_critic`: a ``ValueOperator`` V(observation, skill[, antigoal]);
+* :func:`make_categorical_actor`: a ``ProbabilisticActor`` over K discrete actions (a meta-controller
+  choosing skills);
 * :class:`ConcatMLP`: concatenates its inputs, optionally normalises them (:class:`RunningNormalizer`, the
   reference's running normaliser, §3.2), then applies a ``torchrl.modules.MLP``.
 
@@ -16,7 +18,7 @@ from typing import Sequence
 import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
-from torchrl.data import Bounded
+from torchrl.data import Bounded, Categorical
 from torchrl.modules import MLP, ProbabilisticActor, ValueOperator
 
 from edl_torchrl.modules.distributions import BetaConcentrations, ScaledBeta
@@ -26,6 +28,7 @@ __all__ = [
     "RunningNormalizer",
     "ConcatMLP",
     "make_beta_actor",
+    "make_categorical_actor",
     "make_value_critic",
 ]
 
@@ -168,3 +171,29 @@ def make_value_critic(
                            in_keys=list(in_keys))
     return record_spec(critic, "make_value_critic", in_dim=in_dim, hidden=tuple(hidden), in_keys=tuple(in_keys),
                        normalize_inputs=normalize_inputs)
+
+
+def make_categorical_actor(
+    obs_dim: int,
+    num_actions: int,
+    hidden: Sequence[int] = (64, 64),
+    in_keys: Sequence[str] = ("observation",),
+    *,
+    normalize_inputs: bool = True,
+    device: torch.device | str | None = None,
+) -> ProbabilisticActor:
+    """pi(k | s) over ``num_actions`` discrete actions as a ``ProbabilisticActor``: an MLP on ``cat(in_keys)``
+    writes ``"logits"``; the action is the index ``k`` (long) with its log-prob in ``"action_log_prob"``.
+    The arguments are recorded as the actor's ``build_spec``."""
+    if isinstance(num_actions, bool) or not isinstance(num_actions, int) or num_actions < 1:
+        raise ValueError(f"num_actions must be a positive int, got {num_actions!r}")
+    net = ConcatMLP(obs_dim, num_actions, hidden, normalize_inputs=normalize_inputs, device=device)
+    actor = ProbabilisticActor(
+        TensorDictModule(net, in_keys=list(in_keys), out_keys=["logits"]),
+        in_keys=["logits"],
+        distribution_class=torch.distributions.Categorical,
+        return_log_prob=True,
+        spec=Categorical(num_actions, device=device),
+    )
+    return record_spec(actor, "make_categorical_actor", obs_dim=obs_dim, num_actions=num_actions,
+                       hidden=tuple(hidden), in_keys=tuple(in_keys), normalize_inputs=normalize_inputs)

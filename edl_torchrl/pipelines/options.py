@@ -4,7 +4,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 from typing import Any
 
-__all__ = ["EDLOptions", "MIOptions", "RunOptions", "SMMOptions", "run_settings"]
+__all__ = ["DownstreamOptions", "EDLOptions", "MIOptions", "RunOptions", "SMMOptions", "run_settings"]
 
 
 @dataclass
@@ -75,6 +75,23 @@ class SMMOptions:
     """The SMM recipe's choices (its stage settings are ``SMMConfig.for_maze`` plus flags)."""
 
     maze: str = "square"
+
+
+@dataclass
+class DownstreamOptions:
+    """The downstream recipe's choices: the task, the controller (trained skills, or flat PPO) and its budget."""
+
+    task: str = "bottleneck_far_corner"
+    skills: str | None = None
+    flat: bool = False
+    skill_steps: int = 50
+    max_calls: int | None = None
+    eval_episodes: int = 100
+    skill_exploration: str = "random"
+
+    @property
+    def controller(self) -> str:
+        return "flat" if self.flat else "skills"
 
 
 def run_settings(recipe: str, *configs: Any) -> dict[str, Any]:

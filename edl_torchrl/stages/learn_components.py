@@ -52,13 +52,14 @@ class CollectorSource:
 
     With ``env.batch_size == [N]`` and episodes of ``max_steps`` steps, ``frames_per_batch = N * max_steps``
     makes every batch exactly one episode per env, starting at a (partial) reset. The collector is built
-    lazily on the first ``collect`` with the policy it is given.
+    lazily on the first ``collect`` with the policy it is given. ``rewards_included=True`` when the env
+    itself pays the learner's reward (a task env), so no intrinsic reward relabels the batches.
     """
 
-    rewards_included = False
-
-    def __init__(self, env: EnvBase, frames_per_batch: int, *, device: torch.device | str | None = None) -> None:
+    def __init__(self, env: EnvBase, frames_per_batch: int, *, device: torch.device | str | None = None,
+                 rewards_included: bool = False) -> None:
         self.env, self.frames_per_batch, self.device = env, int(frames_per_batch), device
+        self.rewards_included = bool(rewards_included)
         self._collector = self._iterator = self._policy = None
 
     def collect(self, policy: nn.Module) -> TensorDictBase:

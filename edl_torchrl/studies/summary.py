@@ -33,9 +33,10 @@ __all__ = ["SettingResults", "bootstrap_ci", "bootstrap_difference", "load_sweep
 
 #: Per-epoch keys never drawn or tabulated (bookkeeping, not results).
 SKIPPED = ("epoch", "wall_time", "epoch_time", "train_time", "env_steps", "simulated_env_steps", "num_skills",
-           "rollouts_per_skill", "num_steps", "mi_log_k", "states_epoch", "num_states", "learn_s_per_epoch")
+           "rollouts_per_skill", "num_steps", "mi_log_k", "states_epoch", "num_states", "learn_s_per_epoch",
+           "maze_steps")
 #: Curves drawn first when present (the rest follow up to ``max_curves``).
-PREFERRED_CURVES = ("cell_coverage", "skills_outside_by_mean", "skills_reaching_goal", "eval_return", "entropy",
+PREFERRED_CURVES = ("task_success", "cell_coverage", "skills_outside_by_mean", "skills_reaching_goal", "eval_return", "entropy",
                     "final_spread", "sr_success", "disc_accuracy", "model_loss", "state_entropy")
 
 

@@ -1,0 +1,81 @@
+"""Task success of a policy on a sparse-reward task env: what the downstream curves plot.
+
+:class:`TaskEvaluator` is a Learn-stage evaluator (``evaluator(actor, epoch) -> metrics``): it builds a
+fresh task env of E rows with a seed derived from the epoch, rolls the policy out for one episode's
+worth of frames (stochastic actions, as the policy is trained) and reports the share of episodes that
+reached the goal, with the maze steps the learner had used by then (so meta-controllers, whose frames
+are skill calls, and flat policies, whose frames are maze steps, share one x axis).
+"""
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from torch import nn
+from torchrl.envs import EnvBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+__all__ = ["TaskEvaluator", "episode_paths", "first_episode_success"]
+
+
+def first_episode_success(data: TensorDictBase) -> torch.Tensor:
+    """``[E]`` bool: whether each row's first episode of a rollout ``[E, T]`` earned a reward (reached the goal).
+
+    Rows are auto-reset inside a rollout; steps after a row's first ``done`` belong to later episodes and
+    do not count."""
+    reward = data.get(("next", "reward")).squeeze(-1)
+    done = data.get(("next", "done")).squeeze(-1).to(torch.long)
+    earlier_dones = done.cumsum(-1) - done
+    return ((reward > 0) & (earlier_dones == 0)).any(-1)
+
+
+def episode_paths(data: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+    """The first episode of each row of a rollout ``[E, T]``: ``(positions [E, L, 2], reached [E])``.
+
+    Positions are the start and every maze position after it (``L = T * H + 1`` when the steps report their
+    ``"path"`` of H positions, else ``T + 1``); positions after the first episode's end are NaN."""
+    done = data.get(("next", "done")).squeeze(-1).to(torch.long)
+    in_first = (done.cumsum(-1) - done) == 0  # [E, T]
+    path = data.get(("next", "path"), None)
+    if path is None:
+        path = data.get(("next", "observation")).unsqueeze(-2)  # [E, T, 1, 2]
+    steps = path.masked_fill(~in_first[..., None, None], float("nan")).flatten(1, 2)
+    start = data.get("observation")[:, :1]
+    return torch.cat([start, steps], dim=1), first_episode_success(data)
+
+
+class TaskEvaluator:
+    """``task_success`` of ``episodes`` episodes of a policy, and ``maze_steps`` used so far.
+
+    Args:
+        make_env: ``(num_envs, seed) -> EnvBase`` a task env (episodes end on success with reward 1).
+        episode_frames: frames of one episode at most (skill calls, or maze steps for a flat policy).
+        maze_steps_per_epoch: maze steps the learner collects per epoch (for ``maze_steps``).
+        episodes: E, the episodes per evaluation.
+        seed: base seed (epoch ``e`` uses ``seed + 1000 * e``: a resumed run evaluates as an uninterrupted one).
+    """
+
+    def __init__(self, make_env: Callable[[int, int], EnvBase], *, episode_frames: int, maze_steps_per_epoch: int,
+                 episodes: int = 100, seed: int = 0) -> None:
+        self.make_env, self.episode_frames, self.episodes, self.seed = make_env, episode_frames, episodes, seed
+        self.maze_steps_per_epoch = maze_steps_per_epoch
+        self.last_rollout: TensorDictBase | None = None
+
+    def rollout(self, policy: nn.Module | None, seed: int) -> TensorDictBase:
+        """One evaluation rollout ``[E, episode_frames]`` (``policy=None``: uniformly random actions)."""
+        env = self.make_env(self.episodes, seed)
+        cuda = [env.device] if env.device is not None and env.device.type == "cuda" else []
+        with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM), torch.random.fork_rng(devices=cuda):
+            torch.manual_seed(seed)  # the evaluation's own stream: it never shifts the learner's sampling
+            return env.rollout(self.episode_frames, policy, break_when_any_done=False)
+
+    def __call__(self, actor: nn.Module, epoch: int) -> dict[str, Any]:
+        self.last_rollout = self.rollout(actor, self.seed + 1000 * epoch)
+        return {"task_success": float(first_episode_success(self.last_rollout).float().mean()),
+                "maze_steps": (epoch + 1) * self.maze_steps_per_epoch}
+
+    def random_success(self) -> float:
+        """The success rate of uniformly random actions (for a meta-controller: a random skill per call)."""
+        return float(first_episode_success(self.rollout(None, self.seed + 999)).float().mean())
