@@ -51,3 +51,31 @@ def test_bad_files_are_refused_with_the_file_named(tmp_path, content, message):
     with pytest.raises((ValueError, FileNotFoundError), match=message) as err:
         FixedCentroids.from_json(path, maze=get_maze("bottleneck"))
     assert "bad.json" in str(err.value)
+
+
+def test_an_encoder_codebook_gives_nearby_goals_nearby_codes(tmp_path):
+    """recipes/encoder_codebook.py: each goal's vector is a fitted VQ-VAE's encoder output there."""
+    import subprocess
+    import sys
+
+    from edl_torchrl.stages import DiscoverConfig, discover, explore_oracle
+
+    maze = get_maze("bottleneck")
+    states = explore_oracle(maze, 512, generator=torch.Generator().manual_seed(0))
+    run = tmp_path / "run"
+    artifact = discover(states, DiscoverConfig(num_iterations=400), run_dir=run / "discover", seed=0, progress=False)
+    goals = torch.tensor([[1.0, 1.0], [1.2, 1.1], [8.5, 8.5]])
+    codes = artifact.encode_goals(goals)
+    assert codes.shape == (3, artifact.code_size)
+    assert (codes[0] - codes[1]).norm() < (codes[0] - codes[2]).norm()
+    out = tmp_path / "with_codebook.json"
+    done = subprocess.run([sys.executable, str(ANCHOR.parents[2] / "recipes" / "encoder_codebook.py"), "--vqvae-run",
+                           str(run), "--centroids", str(ANCHOR), "--out", str(out)], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-1500:]
+    layout = FixedCentroids.from_json(out, maze=maze)
+    assert layout.codebook_seed is None and layout.code_size == artifact.code_size
+    anchor_goals = FixedCentroids.from_json(ANCHOR).goals
+    assert torch.allclose(layout.codebook(), artifact.encode_goals(anchor_goals), atol=1e-5)
+    missing = subprocess.run([sys.executable, str(ANCHOR.parents[2] / "recipes" / "encoder_codebook.py"), "--vqvae-run",
+                              str(tmp_path), "--centroids", str(ANCHOR), "--out", str(out)], capture_output=True, text=True)
+    assert missing.returncode == 2 and "no discover/ stage" in missing.stderr

@@ -124,6 +124,14 @@ class DiscoverArtifact:
         """Codebook vectors e_k [K, D] (detached copy): the skill vectors the policy is conditioned on."""
         return self.vqvae.codebook.detach().clone()
 
+    @torch.no_grad()
+    def encode_goals(self, goals: Tensor) -> Tensor:
+        """The encoder's z_e at goal states ``[K, state_dim]``: ``[K, D]`` skill vectors with this VQ-VAE's
+        geometry for goals it did not fit (another implementation's centroids, with :class:`FixedCentroids`):
+        a trained code sits where the encoder maps its cell's states, so nearby goals get nearby vectors."""
+        device = self.vqvae.codebook.device
+        return self.vqvae.eval().encode(torch.as_tensor(goals, dtype=torch.float32, device=device)).cpu()
+
     @property
     def code_size(self) -> int:
         return self.vqvae.code_size

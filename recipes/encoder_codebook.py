@@ -1,0 +1,42 @@
+"""Give a centroids file a codebook with a VQ-VAE's geometry: each goal's vector is the encoder's output at
+that goal, from the VQ-VAE of a finished EDL run. Without a codebook, ``--centroids`` conditions each skill
+on a random code; with one, skills whose goals are near each other get similar inputs, as with a fitted
+VQ-VAE's codebook.
+
+    python recipes/encoder_codebook.py --vqvae-run runs/edl_bottleneck_s0 \\
+        --centroids docs/anchors/original_bottleneck_run1_centroids.json --out run1_with_codebook.json
+    python recipes/edl_bottleneck.py --centroids run1_with_codebook.json
+"""
+import argparse
+import json
+from pathlib import Path
+
+import torch
+
+from edl_torchrl.envs import get_maze
+from edl_torchrl.stages import DiscoverArtifact, FixedCentroids
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--vqvae-run", required=True, help="a finished EDL run directory with a discover/ stage")
+    parser.add_argument("--centroids", required=True, help="JSON {\"centroids\": [[x, y], ...]}")
+    parser.add_argument("--out", required=True, help="the JSON to write (centroids + codebook)")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    discover = Path(args.vqvae_run) / "discover"
+    if not discover.is_dir():
+        parser.error(f"--vqvae-run {args.vqvae_run} has no discover/ stage (a run with --centroids fits no VQ-VAE)")
+    source = json.loads(Path(args.centroids).read_text())
+    maze = source.get("maze")
+    goals = FixedCentroids.from_json(args.centroids, maze=get_maze(maze) if maze else None).goals
+    codebook = DiscoverArtifact.load(discover).encode_goals(goals)
+    out = {**source, "codebook": [[round(float(v), 6) for v in row] for row in codebook],
+           "codebook_source": f"encoder of the VQ-VAE in {discover} at each centroid"}
+    Path(args.out).write_text(json.dumps(out, indent=1))
+    print(f"{args.out}: {goals.shape[0]} centroids with a {codebook.shape[1]}-d encoder codebook")
+    return out
+
+
+if __name__ == "__main__":
+    main()
