@@ -189,6 +189,9 @@ def test_smm_flags_and_tiny_run(tmp_path):
         assert (out / name).exists(), name
     assert final["num_states"] == 200 and 0 < final["cell_coverage"] <= 1
     assert _metrics(out)["evaluation"]["cell_coverage"] == final["cell_coverage"]
+    per_epoch = _metrics(out)["per_epoch"]  # the random-walk baseline beside the buffer, per epoch
+    assert len(per_epoch["random_cell_coverage"]) == len(per_epoch["cell_coverage"]) == 1
+    assert per_epoch["random_cell_coverage"][-1] == pytest.approx(final["random_cell_coverage"])
 
 
 def test_recipe_scripts_run_as_a_user_runs_them(tmp_path):

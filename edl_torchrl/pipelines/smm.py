@@ -15,7 +15,7 @@ from edl_torchrl.pipelines.options import run_settings
 from edl_torchrl.stages import SMMConfig, StageRunner, explore_random, explore_smm
 from edl_torchrl.utils import make_logger
 
-__all__ = ["run_smm", "smm_evaluation", "save_smm_figures"]
+__all__ = ["random_walk_curves", "run_smm", "smm_evaluation", "save_smm_figures"]
 
 SMM_CURVES = ("cell_coverage", "state_entropy", "discriminator_accuracy", "loss_qvalue", "loss_actor", "loss_vae",
               "reward")
@@ -37,6 +37,17 @@ def smm_evaluation(artifact, maze, device, seed: int) -> tuple[dict, torch.Tenso
         "wall_time": sum(m["epoch_time"] for m in artifact.metrics),
     }
     return final, random_states
+
+
+def random_walk_curves(maze, env_steps: list[int], device, seed: int) -> dict[str, list[float]]:
+    """The random-walk baseline per epoch: cell coverage and cell entropy of a uniformly random policy given
+    each epoch's env steps (``random_cell_coverage`` / ``random_cell_entropy`` next to the buffer's)."""
+    curves: dict[str, list[float]] = {"random_cell_coverage": [], "random_cell_entropy": []}
+    for steps in env_steps:
+        states = explore_random(maze, int(steps), device=device, seed=seed)["observation"]
+        curves["random_cell_coverage"].append(cell_coverage(states, maze))
+        curves["random_cell_entropy"].append(state_entropy(states, maze, bins_per_cell=1))
+    return curves
 
 
 def save_smm_figures(run_dir: Path, artifact, maze, final: dict, random_states: torch.Tensor) -> None:
@@ -70,7 +81,8 @@ def run_smm(args) -> dict:
     artifact = explore_smm(maze, config, run_dir=runner.run, device=run.device, seed=run.seed,
                            logger=make_logger(runner.run, run.logger), progress=run.progress)
     final, random_states = smm_evaluation(artifact, maze, run.device, run.seed)
-    runner.run.update_metrics({"evaluation": final})
+    random_walk = random_walk_curves(maze, [m["env_steps"] for m in artifact.metrics], run.device, run.seed)
+    runner.run.update_metrics({"evaluation": final, "per_epoch": random_walk})
     save_smm_figures(runner.run.path, artifact, maze, final, random_states)
     print(f"smm {maze.name}: buffer of {final['num_states']} states, coverage {final['cell_coverage']:.3f} "
           f"(random {final['random_cell_coverage']:.3f}), entropy {final['state_entropy']:.2f} "
