@@ -3,6 +3,7 @@
     python recipes/sweep.py run edl_bottleneck --seeds 0 1 2 3 4 --grid adam=original,torch -- --epochs 10
     python recipes/sweep.py run reverse_mi --seeds 0 1 --address ray://head:10001 --cpus-per-trial 1
     python recipes/sweep.py summarize runs/sweeps/edl_bottleneck-1a2b3c4d --epochs 10 50
+    python recipes/sweep.py summarize runs/a runs/b --labels fixed per_seed --out runs/a_vs_b   # side by side
 
 ``run``: one single-threaded trial per CPU (``ray.init()`` on this machine, or ``--address`` of a running
 Ray cluster); each trial writes the recipe's usual run directory ``<out>/<setting>/seed_<s>``. Flags after
@@ -11,8 +12,9 @@ their checkpoints. Bad recipes, flags, values or directories are refused before 
 the sweep is summarised as by ``summarize``.
 
 ``summarize``: ``summary.md`` (every final metric, and per-epoch metrics at ``--epochs``, as mean [95 %
-bootstrap CI] (n) per setting, differences from the first setting, per-skill means), ``summary.csv`` and
-``curves.png`` (per-epoch curves with CI bands) in the sweep directory.
+bootstrap CI] (n) per setting, differences from the first setting, per-skill means), ``summary.csv``,
+``curves.png`` (per-epoch curves with CI bands) and ``skills.png`` (per-skill heat maps, mean over seeds) in
+the sweep directory; several directories are summarised side by side into ``--out``.
 """
 from __future__ import annotations
 
@@ -20,7 +22,7 @@ import argparse
 import sys
 
 from edl_torchrl.cli import RECIPES
-from edl_torchrl.studies import SweepError, SweepSpec, parse_grid, run_sweep, summarize_sweep
+from edl_torchrl.studies import SweepError, SweepSpec, parse_grid, run_sweep, summarize_sweep, summarize_sweeps
 
 
 def parse_args(argv: list[str]) -> argparse.Namespace:
@@ -35,8 +37,10 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     run.add_argument("--cpus-per-trial", type=float, default=1.0)
     run.add_argument("--gpus-per-trial", type=float, default=0.0)
     run.add_argument("--epochs-in-summary", type=int, nargs="*", default=[], help="as summarize --epochs")
-    summarize = commands.add_parser("summarize", help="summary.md, summary.csv, curves.png of a sweep")
-    summarize.add_argument("directory")
+    summarize = commands.add_parser("summarize", help="summary.md, summary.csv, curves.png, skills.png of sweeps")
+    summarize.add_argument("directories", nargs="+", metavar="directory")
+    summarize.add_argument("--out", default=None, help="where a summary of several sweeps goes (required for several)")
+    summarize.add_argument("--labels", nargs="*", default=None, help="one label per directory (default: their names)")
     summarize.add_argument("--epochs", type=int, nargs="*", default=[], help="also tabulate per-epoch metrics here")
     summarize.add_argument("--curves", nargs="*", default=None, help="per-epoch metrics to draw (default: the main ones)")
     extra = []
@@ -57,8 +61,13 @@ def main(argv: list[str] | None = None) -> None:
             out = run_sweep(spec, args.out, address=args.address, cpus_per_trial=args.cpus_per_trial,
                             gpus_per_trial=args.gpus_per_trial)
             print(f"sweep: summary in {summarize_sweep(out, epochs=args.epochs_in_summary)}")
+        elif len(args.directories) == 1 and args.out is None:
+            print(summarize_sweep(args.directories[0], epochs=args.epochs, curves=args.curves).read_text())
         else:
-            print(summarize_sweep(args.directory, epochs=args.epochs, curves=args.curves).read_text())
+            if args.out is None:
+                raise SweepError("summarizing several sweeps needs --out DIR")
+            print(summarize_sweeps(args.directories, args.out, epochs=args.epochs, curves=args.curves,
+                                   labels=args.labels).read_text())
     except SweepError as err:
         sys.exit(f"sweep: {err}")
 

@@ -6,7 +6,7 @@ import shutil
 import pytest
 
 from edl_torchrl.studies import (SweepError, SweepSpec, bootstrap_ci, bootstrap_difference, parse_grid, plan_trials,
-                                 run_sweep, summarize_sweep)
+                                 run_sweep, summarize_sweep, summarize_sweeps)
 from edl_torchrl.studies.sweep import DONE_FILE
 
 TINY_MI = ("--maze", "square", "--epochs", "2", "--updates-per-epoch", "2", "--batch-episodes", "8", "--eval-rollouts", "2")
@@ -19,9 +19,9 @@ def test_grid_parsing_and_trial_plan(tmp_path):
     trials = plan_trials(spec, tmp_path)
     assert len(trials) == 8 and len({t.run_dir for t in trials}) == 8
     first = trials[0]
-    assert first.run_dir == tmp_path / "adam-original__skills-4" / "seed_0"
+    assert first.run_dir == tmp_path / "adam-original__num-skills-4" / "seed_0"
     assert first.argv[-5:] == ("--seed", "0", "--out", str(first.run_dir), "--no-progress")
-    assert "--adam" in first.argv and first.label == "adam=original skills=4 seed=0"
+    assert "--adam" in first.argv and first.label == "adam=original num-skills=4 seed=0"
     # an on/off flag takes on/off values; a file value is named by its stem
     smm = plan_trials(SweepSpec("smm", (0,), parse_grid(["shared-policy=on,off"])), tmp_path)
     assert ["--shared-policy" in t.argv for t in smm] == [True, False]
@@ -95,6 +95,13 @@ def test_sweep_on_ray_resumes_and_summarises(tmp_path):
     assert "Difference from `adam=original`" in summary
     assert (out / "summary.csv").read_text().startswith("setting,metric,n,mean,ci_low,ci_high,values")
     assert (out / "curves.png").stat().st_size > 0
+    # two sweeps side by side: every setting labelled by its sweep, differences from the first
+    shutil.copytree(out, tmp_path / "copy", ignore=shutil.ignore_patterns("_ray"))
+    both = summarize_sweeps([out, tmp_path / "copy"], tmp_path / "both", labels=["a", "b"], epochs=[2]).read_text()
+    assert "| a: adam=original | a: adam=torch | b: adam=original | b: adam=torch |" in both
+    assert "Difference from `a: adam=original`" in both and (tmp_path / "both" / "curves.png").exists()
+    with pytest.raises(SweepError, match="2 labels for 1"):
+        summarize_sweeps([out], tmp_path / "x", labels=["a", "b"])
     # a trial dir that is not finished is left out of the summary, and said so
     shutil.rmtree(trials[1].run_dir)
     assert "Not finished (left out): adam=torch seed=0" in summarize_sweep(out).read_text()

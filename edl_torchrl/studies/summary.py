@@ -9,7 +9,10 @@
   (``skill_outside_share``, ...), the mean over seeds per skill (meaningful when skill ids mean the
   same goal in every seed, e.g. fixed centroids);
 * ``summary.csv``: one row per (setting, metric) with n, mean, CI and the per-seed values;
-* ``curves.png``: per-epoch curves, mean line and CI band per setting.
+* ``curves.png``: per-epoch curves, mean line and CI band per setting;
+* ``skills.png``: for per-skill lists, skills x epochs heat maps of the mean over seeds, one per setting.
+
+``summarize_sweeps(dirs, out)`` puts several sweeps side by side in one summary.
 
 The CI is the percentile bootstrap of the mean over seeds (10k resamples, seeded): with few seeds it
 is narrower than a t interval, and n is always shown next to it.
@@ -29,7 +32,8 @@ import numpy as np
 
 from .sweep import SPEC_FILE, SweepError, SweepSpec, plan_trials
 
-__all__ = ["SettingResults", "bootstrap_ci", "bootstrap_difference", "load_sweep", "summarize_sweep"]
+__all__ = ["SettingResults", "bootstrap_ci", "bootstrap_difference", "load_sweep", "summarize_sweep",
+           "summarize_sweeps"]
 
 #: Per-epoch keys never drawn or tabulated (bookkeeping, not results).
 SKIPPED = ("epoch", "wall_time", "epoch_time", "train_time", "env_steps", "simulated_env_steps", "num_skills",
@@ -159,20 +163,55 @@ def _per_skill_rows(settings: list[SettingResults], epochs: Sequence[int]) -> li
 
 def summarize_sweep(directory: str | os.PathLike, epochs: Sequence[int] = (), max_curves: int = 9,
                     curves: Sequence[str] | None = None) -> Path:
-    """Write ``summary.md``, ``summary.csv`` and ``curves.png`` into the sweep ``directory``; returns the
-    path of ``summary.md``. ``epochs`` adds per-epoch metrics at those epochs (1-based)."""
-    directory = Path(directory)
-    spec, settings, missing = load_sweep(directory)
+    """Write ``summary.md``, ``summary.csv``, ``curves.png`` and (with per-skill curves) ``skills.png`` into
+    the sweep ``directory``; returns the path of ``summary.md``. ``epochs`` adds per-epoch metrics at those
+    epochs (1-based)."""
+    return summarize_sweeps([directory], directory, epochs=epochs, max_curves=max_curves, curves=curves)
+
+
+def summarize_sweeps(directories: Sequence[str | os.PathLike], out: str | os.PathLike, epochs: Sequence[int] = (),
+                     max_curves: int = 9, curves: Sequence[str] | None = None,
+                     labels: Sequence[str] | None = None) -> Path:
+    """One summary of several sweeps side by side (e.g. the same recipe on two layouts), written into ``out``;
+    each setting is labelled ``<label>: <setting>`` (labels default to the directories' names)."""
+    directories = [Path(d) for d in directories]
+    if labels is not None and len(labels) != len(directories):
+        raise SweepError(f"{len(labels)} labels for {len(directories)} sweep directories")
+    settings, missing, heading = [], [], []
+    for i, directory in enumerate(directories):
+        spec, found, left = load_sweep(directory)
+        prefix = "" if len(directories) == 1 else f"{labels[i] if labels else directory.name}: "
+        for s in found:
+            s.label = prefix + s.label
+        settings += found
+        missing += [prefix + m for m in left]
+        heading.append(f"`{directory}`: {spec.recipe}, seeds {list(spec.seeds)}, trailing flags "
+                       f"`{' '.join(spec.extra) or '(none)'}`")
     if not any(s.seeds for s in settings):
-        raise SweepError(f"no finished trial in {directory} yet")
+        raise SweepError(f"no finished trial in {', '.join(map(str, directories))} yet")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    lines, table = _summary_lines(settings, epochs, heading, missing)
+    (out / "summary.md").write_text("\n".join(lines) + "\n")
+    with open(out / "summary.csv", "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["setting", "metric", "n", "mean", "ci_low", "ci_high", "values"])
+        writer.writerows(table)
+    _plot_curves(settings, out / "curves.png", max_curves, curves)
+    _plot_skills(settings, out / "skills.png")
+    return out / "summary.md"
+
+
+def _summary_lines(settings: list[SettingResults], epochs: Sequence[int], heading: list[str],
+                   missing: list[str]) -> tuple[list[str], list[tuple]]:
+    """The markdown lines of a summary and its CSV rows."""
     rows = _metric_rows(settings, epochs)
-    lines = [f"# Sweep summary: {spec.recipe}", "",
-             f"Seeds {list(spec.seeds)}; trailing flags `{' '.join(spec.extra) or '(none)'}`. Cells: mean over seeds "
-             "[95 % bootstrap CI] (n seeds).", ""]
+    title = "Sweep summary" if len(heading) == 1 else f"Summary of {len(heading)} sweeps"
+    lines = [f"# {title}", "", *[f"- {h}" for h in heading], "",
+             "Cells: mean over seeds [95 % bootstrap CI] (n seeds).", ""]
     if missing:
         lines += [f"Not finished (left out): {', '.join(missing)}.", ""]
-    lines += ["| metric | " + " | ".join(s.label for s in settings) + " |",
-              "|---|" + "---|" * len(settings)]
+    lines += ["| metric | " + " | ".join(s.label for s in settings) + " |", "|---|" + "---|" * len(settings)]
     table = []
     for name, values in rows:
         cells = [bootstrap_ci(v) + (len([x for x in v if math.isfinite(x)]),) for v in values]
@@ -193,13 +232,37 @@ def summarize_sweep(directory: str | os.PathLike, epochs: Sequence[int] = (), ma
     if skill_lines:
         lines += ["", "Per skill, mean over seeds (skill order as in the recipe's lists):", "",
                   "| metric | epoch | setting | n | per skill |", "|---|---|---|---|---|", *skill_lines]
-    (directory / "summary.md").write_text("\n".join(lines) + "\n")
-    with open(directory / "summary.csv", "w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(["setting", "metric", "n", "mean", "ci_low", "ci_high", "values"])
-        writer.writerows(table)
-    _plot_curves(settings, directory / "curves.png", max_curves, curves)
-    return directory / "summary.md"
+    return lines, table
+
+
+#: The per-skill per-epoch list drawn in ``skills.png``, first present wins.
+SKILL_PANEL_KEYS = ("skill_mean_final_outside", "skill_outside_share", "skill_goal_success")
+
+
+def _skill_means(setting: SettingResults, key: str) -> list[list[float] | None]:
+    """Per epoch, the mean over seeds of a per-skill list (None where the seeds disagree on its length)."""
+    length = max((len(c.get(key) or []) for c in setting.curves), default=0)
+    means = []
+    for epoch in range(length):
+        rows = [c[key][epoch] for c in setting.curves if len(c.get(key) or []) > epoch and c[key][epoch] is not None]
+        same = rows and len({len(r) for r in rows}) == 1
+        means.append(np.asarray(rows, dtype=float).mean(axis=0).tolist() if same else None)
+    return means
+
+
+def _plot_skills(settings: list[SettingResults], path: Path) -> None:
+    """Skills x epochs heat maps, one panel per setting: the seeds' mean of the first per-skill key present
+    (e.g. the share of seeds whose skill k ends outside the start room)."""
+    from edl_torchrl.eval.plots import plot_skill_epochs
+
+    present = {k for s in settings for c in s.curves for k in c}
+    key = next((k for k in SKILL_PANEL_KEYS if k in present), None)
+    if key is None:
+        return
+    panels = {f"{s.label}\n{key} (mean of {len(s.seeds)} seeds)": _skill_means(s, key) for s in settings if s.seeds}
+    panels = {name: rows for name, rows in panels.items() if any(r for r in rows)}
+    if panels:
+        plot_skill_epochs(panels).savefig(path, dpi=110)
 
 
 def _plot_curves(settings: list[SettingResults], path: Path, max_curves: int, keys: Sequence[str] | None) -> None:
