@@ -18,3 +18,23 @@ def test_readme_runs_the_main_recipe() -> None:
     readme = (ROOT / "README.md").read_text()
     assert "python recipes/edl_bottleneck.py" in readme
     assert (ROOT / "recipes" / "edl_bottleneck.py").exists()
+
+
+def test_readme_library_example_runs(tmp_path) -> None:
+    """The "Using the library" block runs as printed, at a tiny budget (its budget line swapped)."""
+    import re
+    import subprocess
+    import sys
+
+    readme = (ROOT / "README.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", readme, flags=re.S)
+    budget_line = "EPOCHS, VQVAE_STEPS = 50, 50_000"
+    example = [block for block in blocks if budget_line in block]
+    assert len(example) == 1, "README must hold one library example with the paper's budget line"
+    script = tmp_path / "example.py"
+    script.write_text(example[0].replace(budget_line, "EPOCHS, VQVAE_STEPS = 1, 200"))
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, cwd=tmp_path,
+                          timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    coverage = float(re.search(r"cell coverage ([0-9.]+)", done.stdout).group(1))
+    assert 0.0 < coverage <= 1.0
