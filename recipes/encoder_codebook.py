@@ -15,6 +15,7 @@ import torch
 
 from edl_torchrl.envs import get_maze
 from edl_torchrl.stages import DiscoverArtifact, FixedCentroids
+from edl_torchrl.utils import RunDir
 
 
 def main(argv=None) -> dict:
@@ -28,7 +29,11 @@ def main(argv=None) -> dict:
     if not discover.is_dir():
         parser.error(f"--vqvae-run {args.vqvae_run} has no discover/ stage (a run with --centroids fits no VQ-VAE)")
     source = json.loads(Path(args.centroids).read_text())
-    maze = source.get("maze")
+    run_maze = RunDir(args.vqvae_run).read_config().get("run", {}).get("EDLOptions", {}).get("maze")
+    if source.get("maze") and run_maze and get_maze(source["maze"]).name != get_maze(run_maze).name:
+        parser.error(f"--centroids {args.centroids} is for maze {source['maze']!r}, the VQ-VAE of {args.vqvae_run} "
+                     f"for {run_maze!r}")
+    maze = source.get("maze") or run_maze
     goals = FixedCentroids.from_json(args.centroids, maze=get_maze(maze) if maze else None).goals
     codebook = DiscoverArtifact.load(discover).encode_goals(goals)
     out = {**source, "codebook": [[round(float(v), 6) for v in row] for row in codebook],

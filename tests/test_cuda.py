@@ -63,3 +63,18 @@ def test_edl_sibling_rivalry_and_smm_on_cuda(tmp_path):
     artifact = explore_smm("square", SMMConfig(epochs=1, steps_per_epoch=100, warmup_steps=50, hidden=(32, 32)),
                            device=CUDA, progress=False)
     assert artifact.states()["observation"].shape[0] == 100
+
+
+def test_skills_as_actions_env_and_task_on_cuda():
+    from torchrl.envs.utils import check_env_specs
+
+    from edl_torchrl.downstream import SkillsAsActionsEnv, TaskSuccess, get_task
+
+    actor = make_beta_actor(2, 5, device=CUDA)
+    env = TransformedEnv(SkillsAsActionsEnv(actor, torch.eye(5, device=CUDA), "square", num_envs=4, skill_steps=3,
+                                            device=CUDA, seed=0), TaskSuccess(get_task("square_far_arm")))
+    check_env_specs(env)
+    rollout = env.rollout(3, break_when_any_done=False)
+    assert rollout["next", "path"].device.type == "cuda" and torch.isfinite(rollout["next", "path"]).all()
+    with pytest.raises(ValueError, match="skill indices"):
+        env.step(env.reset().set("action", torch.full((4,), 7, device=CUDA)))

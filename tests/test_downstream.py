@@ -213,3 +213,41 @@ def test_study_runs_flat_and_meta_controllers_on_ray_and_plots(tmp_path, skills_
     for name in ("downstream.md", "downstream.json", "downstream.png"):
         assert (tmp_path / "study" / name).exists()
     assert "| bottleneck_above_room | edl |" in (tmp_path / "study" / "downstream.md").read_text()
+
+
+def test_fixed_centroid_skills_load_from_the_runs_own_copy(tmp_path, skills_run):
+    """A --centroids run keeps its layout (codebook included): its skills load the same vectors after the file it
+    was trained from is gone, from any working directory."""
+    import shutil
+
+    from edl_torchrl.cli import edl_parser
+    from edl_torchrl.pipelines.edl import run_edl
+    from edl_torchrl.pipelines.trained import load_skills
+    from edl_torchrl.stages import FixedCentroids
+    from edl_torchrl.transforms import find_skill_prior
+
+    expected = FixedCentroids.from_json(ANCHOR).skill_vectors
+    assert torch.equal(FixedCentroids.from_json(skills_run / FixedCentroids.RUN_FILE).skill_vectors, expected)
+    moved = tmp_path / "layout.json"
+    shutil.copy(ANCHOR, moved)
+    out = tmp_path / "run"
+    run_edl(edl_parser(maze="bottleneck").parse_args(
+        ["--epochs", "1", "--updates-per-epoch", "1", "--batch-episodes", "4", "--eval-rollouts", "2", "--no-progress",
+         "--centroids", str(moved), "--out", str(out)]), "edl_bottleneck")
+    moved.unlink()
+    skills = load_skills(out)
+    assert skills.num_skills == expected.shape[0]
+    assert torch.equal(find_skill_prior(skills.env).embedding.cpu(), expected)
+
+
+def test_best_success_skips_epochs_without_an_evaluation():
+    """With evaluations every other epoch the per-epoch list holds NaN; the best epoch is a number."""
+    import math
+    from types import SimpleNamespace
+
+    from edl_torchrl.pipelines.downstream import downstream_evaluation
+
+    setup = SimpleNamespace(evaluator=SimpleNamespace(random_success=lambda: 0.0))
+    final = downstream_evaluation(setup, {"task_success": [math.nan, 0.5, math.nan, 0.25], "maze_steps": [1, 2, 3, 4]},
+                                  None)
+    assert final["best_task_success"] == 0.5 and final["task_success"] == 0.25

@@ -79,3 +79,19 @@ def test_an_encoder_codebook_gives_nearby_goals_nearby_codes(tmp_path):
     missing = subprocess.run([sys.executable, str(ANCHOR.parents[2] / "recipes" / "encoder_codebook.py"), "--vqvae-run",
                               str(tmp_path), "--centroids", str(ANCHOR), "--out", str(out)], capture_output=True, text=True)
     assert missing.returncode == 2 and "no discover/ stage" in missing.stderr
+
+
+def test_encoder_codebook_refuses_a_vqvae_of_another_maze(tmp_path):
+    """The centroids file names the bottleneck maze; a VQ-VAE run of the square maze is refused in one line."""
+    import json
+    import subprocess
+    import sys
+
+    run = tmp_path / "square_run"
+    (run / "discover").mkdir(parents=True)
+    (run / "config.json").write_text(json.dumps({"run": {"recipe": "edl", "EDLOptions": {"maze": "square"}}}))
+    done = subprocess.run([sys.executable, str(ANCHOR.parents[2] / "recipes" / "encoder_codebook.py"), "--vqvae-run",
+                           str(run), "--centroids", str(ANCHOR), "--out", str(tmp_path / "x.json")],
+                          capture_output=True, text=True)
+    assert done.returncode == 2 and "is for maze 'bottleneck'" in done.stderr, done.stderr[-800:]
+    assert not (tmp_path / "x.json").exists()

@@ -105,3 +105,18 @@ def test_sweep_on_ray_resumes_and_summarises(tmp_path):
     # a trial dir that is not finished is left out of the summary, and said so
     shutil.rmtree(trials[1].run_dir)
     assert "Not finished (left out): adam=torch seed=0" in summarize_sweep(out).read_text()
+
+
+def test_trials_of_several_sweeps_are_named_by_their_sweep_directory(tmp_path):
+    """One recipe in several sweeps (e.g. a downstream study's task x controller): progress lines and failure
+    reports name each trial by its sweep directory, not only by its seed."""
+    from types import SimpleNamespace
+
+    from edl_torchrl.studies.sweep import _trial_label
+
+    trial = SimpleNamespace(label="seed=0")
+    plans = [(None, tmp_path / "above_room" / "edl", [], None), (None, tmp_path / "above_room" / "flat", [], None)]
+    assert _trial_label(plans, plans[0][1], trial) == "edl seed=0"
+    plans.append((None, tmp_path / "far_corner" / "edl", [], None))
+    assert _trial_label(plans, plans[2][1], trial) == "far_corner/edl seed=0"
+    assert _trial_label(plans[:1], plans[0][1], trial) == "seed=0"

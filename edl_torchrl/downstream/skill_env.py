@@ -136,7 +136,8 @@ class SkillsAsActionsEnv(EnvBase):
             raise ValueError(f"SkillsAsActionsEnv needs actions of shape [{n}] (a skill index per env), got "
                              f"{list(action.shape)}")
         action = action.to(torch.long)
-        if action.device.type == "cpu" and bool(((action < 0) | (action >= self.num_skills)).any()):
+        # checked on every device: one sync per call of H maze steps is cheap, a device-side assert is not clear
+        if bool(((action < 0) | (action >= self.num_skills)).any()):
             raise ValueError(f"skill indices must lie in [0, {self.num_skills}), got {action.tolist()}")
         return action
 

@@ -8,6 +8,7 @@ Success is the share of evaluation episodes that reach the task's goal region.
 from __future__ import annotations
 
 import dataclasses
+import math
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -149,7 +150,7 @@ def run_downstream(args) -> dict:
 
 def downstream_evaluation(setup: DownstreamSetup, per_epoch: dict, skills: TrainedSkills | None) -> dict:
     """The last epoch's success and maze steps, the best epoch's, and a uniformly random controller's."""
-    success = [s for s in per_epoch.get("task_success", []) if s is not None]
+    success = [s for s in per_epoch.get("task_success", []) if s is not None and math.isfinite(s)]  # evaluated epochs
     final = {"task_success": success[-1] if success else float("nan"),
              "best_task_success": max(success) if success else float("nan"),
              "maze_steps": per_epoch.get("maze_steps", [0])[-1],

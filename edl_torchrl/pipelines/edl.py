@@ -72,6 +72,7 @@ def skill_layout(options: EDLOptions, maze, runner: StageRunner, run: RunOptions
 
     if options.centroids is not None:
         layout = FixedCentroids.from_json(options.centroids, codebook_seed=options.codebook_seed, maze=maze)
+        layout.save_json(runner.run / FixedCentroids.RUN_FILE)  # the run's own copy, read by load_skills
     else:
         states = explore_states(options, maze, runner, run)
         layout = runner.stage("discover", lambda: discover(

@@ -72,7 +72,9 @@ def _edl_skills(run_dir: Path, settings: dict, device) -> TrainedSkills:
     options = settings["EDLOptions"]
     maze = get_maze(options["maze"], device=device)
     if options.get("centroids"):
-        layout = FixedCentroids.from_json(options["centroids"], codebook_seed=options["codebook_seed"], maze=maze)
+        own_copy = run_dir / FixedCentroids.RUN_FILE  # runs from before the copy existed read the file they were given
+        source = own_copy if own_copy.exists() else options["centroids"]
+        layout = FixedCentroids.from_json(source, codebook_seed=options["codebook_seed"], maze=maze)
     else:
         layout = DiscoverArtifact.load(run_dir / "discover", device=device)
     only_used = options.get("skill_prior", "used") == "used"

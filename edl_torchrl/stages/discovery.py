@@ -242,6 +242,8 @@ class FixedCentroids:
     source: str = "user"
     codebook_seed: int | None = None
 
+    RUN_FILE = "centroids.json"  # a run's own copy of its fixed layout (not a field: no annotation)
+
     def __post_init__(self) -> None:
         if self.goals.ndim != 2 or self.goals.shape[0] < 2:
             raise ValueError(f"centroids must be [K >= 2, state_dim], got {tuple(self.goals.shape)}")
@@ -270,8 +272,8 @@ class FixedCentroids:
             outside = (maze.cell_index(goals) < 0).nonzero().flatten().tolist()
             if outside:
                 raise ValueError(f"{path}: centroids {outside} lie outside the free cells of maze {maze.name!r}")
-        if data.get("codebook") is not None:
-            vectors, seed = _as_table(data["codebook"], path, "codebook", min_rows=1), None
+        if data.get("codebook") is not None:  # a run's own copy (save_json) also keeps the seed of its random codes
+            vectors, seed = _as_table(data["codebook"], path, "codebook", min_rows=1), data.get("codebook_seed")
             if vectors.shape[0] != goals.shape[0]:
                 raise ValueError(f"{path}: the codebook must have one row per centroid ({goals.shape[0]}), "
                                  f"got {vectors.shape[0]}")
@@ -279,7 +281,17 @@ class FixedCentroids:
             generator = torch.Generator().manual_seed(int(codebook_seed))
             vectors = torch.randn(goals.shape[0], int(code_size), generator=generator) * RANDOM_CODE_STD
             seed = int(codebook_seed)
-        return cls(goals=goals, skill_vectors=vectors, source=str(path), codebook_seed=seed)
+        return cls(goals=goals, skill_vectors=vectors, source=str(data.get("source", path)), codebook_seed=seed)
+
+    def save_json(self, path: str | os.PathLike) -> Path:
+        """Write the layout, codebook included, in :meth:`from_json`'s format: a run keeps its own copy, so its
+        skills load the same vectors wherever it is read from and whatever happens to the original file."""
+        import json
+
+        path = Path(path)
+        path.write_text(json.dumps({"centroids": self.goals.tolist(), "codebook": self.skill_vectors.tolist(),
+                                    "source": self.source, "codebook_seed": self.codebook_seed}))
+        return path
 
     @property
     def num_codes(self) -> int:

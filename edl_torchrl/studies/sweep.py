@@ -383,6 +383,15 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike | None = None, *, address:
     return out
 
 
+def _trial_label(plans, out: Path, trial) -> str:
+    """A trial's name in progress lines and failure reports: with several sweeps, its sweep directory
+    relative to theirs in common (e.g. ``bottleneck_above_room/edl seed=0``), so trials of one recipe differ."""
+    if len(plans) == 1:
+        return trial.label
+    root = Path(os.path.commonpath([str(o.resolve()) for _, o, _, _ in plans]))
+    return f"{out.resolve().relative_to(root).as_posix()} {trial.label}"
+
+
 def run_sweeps(sweeps, *, address: str | None = None, cpus_per_trial: float = 1.0, gpus_per_trial: float = 0.0,
                name: str = "sweep") -> None:
     """Run several ``(SweepSpec, out)`` sweeps as one Ray Tune run: their trials share the cluster (e.g. the
@@ -393,7 +402,7 @@ def run_sweeps(sweeps, *, address: str | None = None, cpus_per_trial: float = 1.
         trials = plan_trials(spec, out)
         plans.append((spec, out, trials, check_directory(spec, out)))
     total = sum(len(trials) for _, _, trials, _ in plans)
-    pending = [(spec, t) for spec, _, trials, _ in plans for t in trials if not t.finished]
+    pending = [(spec, out, t) for spec, out, trials, _ in plans for t in trials if not t.finished]
     intro = (f"{name}: {', '.join(sorted({spec.recipe for spec, *_ in plans}))}, {total} trials "
              f"({total - len(pending)} already finished)")
     if not pending:
@@ -410,8 +419,8 @@ def run_sweeps(sweeps, *, address: str | None = None, cpus_per_trial: float = 1.
         (out / SPEC_FILE).write_text(json.dumps(record.to_json(), indent=1))
     progress = _Progress(total, total - len(pending), int(min(concurrency, len(pending))), name)
     configs = [{"script": str(RECIPES_DIR / RECIPES[spec.recipe][0]), "argv": list(t.argv),
-                "run_dir": str(t.run_dir.resolve()), "label": f"{spec.recipe} {t.label}" if len(plans) > 1 else t.label,
-                "cwd": os.getcwd()} for spec, t in pending]
+                "run_dir": str(t.run_dir.resolve()), "label": _trial_label(plans, out, t),
+                "cwd": os.getcwd()} for spec, out, t in pending]
     trainable = tune.with_resources(_ray_trial, {"cpu": cpus_per_trial, "gpu": gpus_per_trial})
     storage = (plans[0][1] / "_ray").resolve()
     tuner = tune.Tuner(
