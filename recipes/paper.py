@@ -1,16 +1,18 @@
 """The paper's figures, one command each, trained from scratch (resumable with the same --out).
 
     python recipes/paper.py fig3                     # default budget (about 30 min or less on 2 CPU cores)
-    python recipes/paper.py fig3 --seeds 3 --epochs 50   # the paper's budget
+    python recipes/paper.py fig3 --epochs 50         # the paper's budget (3 seeds)
     python recipes/paper.py fig6                     # Appendix A, exact: no training
 
-Figures: fig2 (square maze: reverse MI, forward MI, EDL with oracle and with SMM states), fig3 (corridor:
-how much each method's skills depend on the start state), fig4 (tree maze, and EDL with a prior over the
-left half), fig6 (Appendix A: rewards of known vs novel states), fig7 (forward MI's goal states vs EDL's
-centroids), fig8 / fig9 (forward-MI reward landscapes / reverse-MI posteriors with rollouts), fig11 (EDL skill
-interpolation). Runs go to ``<out>/runs/<maze>/<run>/default/seed_<s>`` (Ray Tune sweeps of the recipes,
-shared between figures: fig7, 8, 9 and 11 reuse the same bottleneck runs); ``<out>/<figure>.png`` and
-``<out>/<figure>.json`` hold the figure and its numbers (mean and 95 % CI over seeds where several ran).
+Figures: fig1 (bottleneck: forward MI, reverse MI, EDL), fig2 (square maze: reverse MI, forward MI, EDL with
+oracle and with SMM states), fig3 (corridor: how much each method's skills depend on the start state), fig4
+(tree maze, and EDL with a prior over the left half), fig6 (Appendix A: rewards of known vs novel states),
+fig7 (forward MI's goal states vs EDL's centroids), fig8 / fig9 / fig10 (forward-MI reward landscapes /
+reverse-MI posteriors / EDL rewards, with rollouts), fig11 (EDL skill interpolation). Runs go to
+``<out>/runs/<maze>/<run>/default/seed_<s>`` (Ray Tune sweeps of the recipes, shared between figures: fig1
+and fig7-11 reuse the same bottleneck runs); ``<out>/<figure>.png`` and ``<out>/<figure>.json`` hold the
+figure and its numbers (mean and 95 % CI over seeds where several ran). Resume with the same ``--out``
+given the same way (the SMM-reading runs store its path as typed).
 """
 import argparse
 import json

@@ -3,7 +3,9 @@ with its numbers, and the Figure 3 / Figure 4 targets are computed (not asserted
 import json
 
 import pytest
+import torch
 
+from edl_torchrl.envs import get_maze
 from edl_torchrl.paper import run_figure
 
 TINY_PPO = ["--updates-per-epoch", "1", "--batch-episodes", "4", "--eval-rollouts", "2"]
@@ -25,7 +27,16 @@ def test_bottleneck_figures_share_their_runs(tmp_path):
     assert len(fig8["argmax_per_skill"]) == 10
     fig11 = run_figure("fig11", epochs=1, out=tmp_path, recipe_flags=TINY)
     assert len(fig11["skills"]) == 4 and len(fig11["mean_final_state"]) == 4
-    for figure in ("fig7", "fig8", "fig11"):
+    fig10 = run_figure("fig10", epochs=1, out=tmp_path, recipe_flags=TINY)  # EDL's reward peaks at its centroids
+    centroids = torch.tensor(fig7["edl_centroids"])
+    peaks, goals = torch.tensor(fig10["argmax_per_skill"]), centroids[fig10["skill_ids"]]
+    free = get_maze("bottleneck").sample_uniform(5000, generator=torch.Generator().manual_seed(1))
+    nearest = torch.cdist(goals, free).min(-1).values  # the free state closest to each centroid
+    assert (torch.linalg.vector_norm(peaks - goals, dim=-1) <= nearest + 0.1).all()
+    fig1 = run_figure("fig1", epochs=1, out=tmp_path, recipe_flags=TINY)
+    assert set(fig1["methods"]) == {"forward_mi", "reverse_mi", "edl_oracle"}
+    assert all(0 <= m["skills_outside"]["mean"] <= 10 for m in fig1["methods"].values())
+    for figure in ("fig1", "fig7", "fig8", "fig10", "fig11"):
         assert (tmp_path / f"{figure}.png").stat().st_size > 0 and _numbers(tmp_path, figure)["figure"] == figure
 
 

@@ -195,21 +195,14 @@ def test_smm_flags_and_tiny_run(tmp_path):
 
 
 def test_recipe_scripts_run_as_a_user_runs_them(tmp_path):
-    """Every recipe answers --help; figure1.py trains its three tiny runs, then reuses them."""
-    for script in ("edl.py", "edl_bottleneck.py", "reverse_mi.py", "forward_mi.py", "smm.py", "sr_skill_stats.py",
-                   "sweep.py", "downstream.py"):
+    """Every recipe answers --help; paper.py writes a figure and its numbers from the command line."""
+    scripts = sorted(p.name for p in (ROOT / "recipes").glob("*.py"))
+    assert {"edl_bottleneck.py", "paper.py", "sweep.py", "downstream.py"} <= set(scripts)
+    for script in scripts:
         done = subprocess.run([sys.executable, str(ROOT / "recipes" / script), "--help"], capture_output=True, text=True)
         assert done.returncode == 0 and "usage" in done.stdout, (script, done.stderr[-500:])
-    dirs = {m: tmp_path / m for m in ("fmi", "rmi", "edl")}
-    argv = [sys.executable, str(ROOT / "recipes" / "figure1.py"), "--epochs", "1", "--updates-per-epoch", "1",
-            "--batch-episodes", "4", "--vqvae-iterations", "100", "--eval-rollouts", "2", "--no-progress",
-            "--forward-mi-run", str(dirs["fmi"]), "--reverse-mi-run", str(dirs["rmi"]), "--edl-run", str(dirs["edl"]),
-            "--out", str(tmp_path / "fig")]
-    first = subprocess.run(argv, capture_output=True, text=True)
-    assert first.returncode == 0, first.stderr[-2000:]
-    stored = json.loads((tmp_path / "fig" / "figure1.json").read_text())["methods"]
-    assert set(stored) == {"forward_mi", "reverse_mi", "edl"} and all(0 < v["cell_coverage"] <= 1 for v in stored.values())
-    stamp = (dirs["edl"] / "policy" / "learn.pt").stat().st_mtime_ns
-    again = subprocess.run(argv, capture_output=True, text=True)  # finished runs are reused, not retrained
-    assert again.returncode == 0 and (dirs["edl"] / "policy" / "learn.pt").stat().st_mtime_ns == stamp
-    assert json.loads((tmp_path / "fig" / "figure1.json").read_text())["methods"] == stored
+    done = subprocess.run([sys.executable, str(ROOT / "recipes" / "paper.py"), "fig6", "--out", str(tmp_path)],
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-2000:]
+    numbers = json.loads((tmp_path / "fig6.json").read_text())
+    assert numbers["figure"] == "fig6" and (tmp_path / "fig6.png").stat().st_size > 0

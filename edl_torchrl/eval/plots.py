@@ -261,7 +261,8 @@ def plot_reward_landscapes(
         cmap: colour map (default ``"bwr"``).
         ncols: panels per row.
         points_per_unit: grid resolution (points per maze unit).
-        positions: optional ``[K, R, T+1, 2]`` rollouts drawn in gray on each skill's panel (Appendix Fig. 8).
+        positions: optional ``[len(panels), R, T+1, 2]`` rollouts drawn in gray on each skill's panel, in
+            the order of the panels (``skill_ids`` when given; Appendix Fig. 8).
         mark_max: mark each panel's maximum with a yellow star (Appendix Fig. 8).
         panel_size: inches per panel.
     """
@@ -292,7 +293,7 @@ def plot_reward_landscapes(
                           vmin=vmin, vmax=vmax, interpolation="nearest")
         plot_maze(maze, ax, fill_cells=False)
         if pos is not None:
-            segments = pos[ids[i]]
+            segments = pos[i]
             ax.add_collection(LineCollection(segments, colors="gray", alpha=0.3, linewidths=1))
             ax.plot(segments[0, 0, 0], segments[0, 0, 1], "o", color="black", markersize=5, zorder=5)
         if mark_max and np.isfinite(maps[i]).any():

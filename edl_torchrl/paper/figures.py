@@ -20,6 +20,7 @@ from edl_torchrl.paper import appendix_a
 from edl_torchrl.paper.plans import TREE_PRIOR, run_dir
 from edl_torchrl.pipelines.options import parse_box
 from edl_torchrl.pipelines.trained import load_skills
+from edl_torchrl.rewards import centroid_log_likelihood
 from edl_torchrl.studies import bootstrap_ci
 
 __all__ = ["BUILDERS", "ci", "start_dependence"]
@@ -55,13 +56,20 @@ def _methods_figure(out: Path, maze: str, names: list[str], seeds: list[int], ti
             skills = load_skills(run_dir(out, maze, name, seed))
             rollouts = _rollouts(skills, seed)
             coverages.append(cell_coverage(rollouts.positions, skills.maze))
+            if skills.maze.start_room is not None:  # skills whose mean final state leaves the start room
+                outside.append(rollouts.to_dict(skills.maze, inside=skills.maze.in_start_room)["skills_outside_by_mean"])
             if seed == seeds[0]:
                 plot_skills(skills.maze, rollouts.positions, ax=ax, skill_ids=skills.skill_ids,
                             num_colors=max(10, max(skills.skill_ids) + 1),
                             title=f"{NAMES[name]}: coverage {coverages[-1]:.2f}")
-        numbers["methods"][name] = {"cell_coverage": ci(coverages)}
+        numbers["methods"][name] = {"cell_coverage": ci(coverages), **({"skills_outside": ci(outside)} if outside else {})}
     fig.suptitle(title, fontsize=10)
     return fig, numbers
+
+
+def fig1(out: Path, seeds: list[int]):
+    return _methods_figure(out, "bottleneck", ["forward_mi", "reverse_mi", "edl_oracle"], seeds,
+                           "Figure 1: forward MI, reverse MI and EDL on the bottleneck maze")
 
 
 def fig2(out: Path, seeds: list[int]):
@@ -94,7 +102,7 @@ def start_dependence(centre, left) -> float:
 
 def fig3(out: Path, seeds: list[int]):
     names = ["reverse_mi", "forward_mi", "edl_oracle"]
-    fig = Figure(figsize=(3.4 * len(names), 2.6), layout="constrained")
+    fig = Figure(figsize=(3.4 * len(names), 1.9), layout="constrained")
     axes = fig.subplots(2, len(names), squeeze=False)
     numbers: dict[str, Any] = {"metric": "W1 distance of final x positions, centre start vs left start",
                                "methods": {}}
@@ -157,25 +165,30 @@ def fig7(out: Path, seeds: list[int]):
                  "forward_mi_goals_outside_free_space": (edl.maze.cell_index(means) < 0).tolist()}
 
 
-def _landscape(out: Path, seeds: list[int], name: str, reward_fn_of, label: str, vmin, vmax):
+def _landscape(out: Path, seeds: list[int], name: str, reward_fn_of, label: str, vmin, vmax, cmap="viridis"):
+    """Per-skill reward maps of run ``name`` (``reward_fn_of(skills)(states, skill_id)``), its rollouts in grey."""
     seed = seeds[0]
     skills = load_skills(run_dir(out, "bottleneck", name, seed))
     rollouts = _rollouts(skills, seed)
-    model = skills.result.model
-    fig = plot_reward_landscapes(skills.maze, reward_fn_of(model), len(skills.skill_ids), positions=rollouts.positions,
-                                 mark_max=True, vmin=vmin, vmax=vmax, cmap="viridis")
+    reward = reward_fn_of(skills)
+    fig = plot_reward_landscapes(skills.maze, reward, len(skills.skill_ids), skill_ids=skills.skill_ids,
+                                 positions=rollouts.positions, mark_max=True, vmin=vmin, vmax=vmax, cmap=cmap)
     fig.suptitle(label, fontsize=10)
     grid = skills.maze.sample_uniform(20000, generator=torch.Generator().manual_seed(0))
     with torch.no_grad():
-        best = [grid[reward_fn_of(model)(grid, k).reshape(-1).argmax()].tolist() for k in skills.skill_ids]
-    return fig, {"argmax_per_skill": best, "argmax_in_start_room": skills.maze.in_start_room(torch.tensor(best)).tolist(),
+        best = [grid[reward(grid, k).reshape(-1).argmax()].tolist() for k in skills.skill_ids]
+    visited = [skills.maze.cell_index(positions.reshape(-1, 2)) for positions in rollouts.positions]
+    best_cells = skills.maze.cell_index(torch.tensor(best))
+    return fig, {"skill_ids": list(skills.skill_ids), "argmax_per_skill": best,
+                 "argmax_in_a_cell_its_rollouts_visit": [bool(torch.isin(c, v)) for c, v in zip(best_cells, visited)],
+                 "argmax_in_start_room": skills.maze.in_start_room(torch.tensor(best)).tolist(),
                  "cell_coverage_of_rollouts": cell_coverage(rollouts.positions, skills.maze)}
 
 
 def fig8(out: Path, seeds: list[int]):
-    def reward_fn_of(model):
+    def reward_fn_of(skills):
         def reward(states, k):
-            log_q = model.log_prob_all(states)  # [M, K]
+            log_q = skills.result.model.log_prob_all(states)  # [M, K]
             return log_q[:, k] - torch.logsumexp(log_q, -1) + math.log(log_q.shape[-1])
         return reward
     return _landscape(out, seeds, "forward_mi", reward_fn_of, "Figure 8: forward-MI reward per skill "
@@ -183,9 +196,17 @@ def fig8(out: Path, seeds: list[int]):
 
 
 def fig9(out: Path, seeds: list[int]):
-    def reward_fn_of(model):
-        return lambda states, k: torch.softmax(model(states), -1)[:, k]
+    def reward_fn_of(skills):
+        return lambda states, k: torch.softmax(skills.result.model(states), -1)[:, k]
     return _landscape(out, seeds, "reverse_mi", reward_fn_of, "Figure 9: reverse-MI posterior q(z|s) per skill", 0.0, 1.0)
+
+
+def fig10(out: Path, seeds: list[int]):
+    def reward_fn_of(skills):
+        centroids = skills.layout.centroids()
+        return lambda states, k: centroid_log_likelihood(states.to(centroids), centroids[k])
+    return _landscape(out, seeds, "edl_oracle", reward_fn_of,
+                      "Figure 10: EDL reward per skill, -||s - c_k||^2 (clipped at -20)", -20.0, 0.0, cmap="bwr")
 
 
 def fig11(out: Path, seeds: list[int]):
@@ -199,5 +220,5 @@ def fig11(out: Path, seeds: list[int]):
     return fig, {"skills": chosen, "weight": 0.5, "mean_final_state": finals.tolist()}
 
 
-BUILDERS = {"fig2": fig2, "fig3": fig3, "fig4": fig4, "fig6": fig6, "fig7": fig7, "fig8": fig8, "fig9": fig9,
-            "fig11": fig11}
+BUILDERS = {"fig1": fig1, "fig2": fig2, "fig3": fig3, "fig4": fig4, "fig6": fig6, "fig7": fig7, "fig8": fig8, "fig9": fig9,
+            "fig10": fig10, "fig11": fig11}

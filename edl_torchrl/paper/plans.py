@@ -15,6 +15,7 @@ __all__ = ["DEFAULTS", "FIGURES", "RunPlan", "figure_runs", "run_dir"]
 
 #: figure -> (default seeds, default Learn epochs, what it shows)
 DEFAULTS: dict[str, tuple[int, int, str]] = {
+    "fig1": (1, 50, "bottleneck: forward MI, reverse MI and EDL (oracle) skills side by side"),
     "fig2": (1, 25, "square maze: reverse MI, forward MI, EDL (oracle), EDL (SMM)"),
     "fig3": (3, 10, "corridor from the centre and from the left end: start dependence of each method's skills"),
     "fig4": (1, 25, "tree maze: baselines, EDL on oracle / SMM states, EDL with a prior over the left half"),
@@ -22,6 +23,7 @@ DEFAULTS: dict[str, tuple[int, int, str]] = {
     "fig7": (1, 50, "bottleneck: forward MI's goal states argmax_s q(s|z) vs EDL's centroids"),
     "fig8": (1, 50, "bottleneck: forward-MI reward landscape per skill, rollouts in grey, argmax starred"),
     "fig9": (1, 50, "bottleneck: reverse-MI posterior q(z|s) per skill, rollouts in grey, argmax starred"),
+    "fig10": (1, 50, "bottleneck: EDL reward per skill, -||s - c_k||^2 around its centroid, rollouts in grey"),
     "fig11": (1, 50, "bottleneck: EDL skill interpolation, w e_i + (1 - w) e_j"),
 }
 FIGURES = tuple(DEFAULTS)
@@ -70,7 +72,8 @@ def figure_runs(figure: str, out: Path, epochs: int) -> list[RunPlan]:
                 _learn("edl", "tree", "edl_prior_left", epochs, f"--prior-region={TREE_PRIOR}"),
                 RunPlan("tree", "smm", "smm", ("--maze", "tree", "--epochs", "5")),  # EDL reads its epoch-5 buffer
                 _learn("edl", "tree", "edl_smm", epochs, "--explore", "smm", "--smm-buffer", smm_dir("tree"), phase=1)]
-    bottleneck = {"fig7": ("forward_mi", "edl"), "fig8": ("forward_mi",), "fig9": ("reverse_mi",), "fig11": ("edl",)}
+    bottleneck = {"fig1": ("forward_mi", "reverse_mi", "edl"), "fig7": ("forward_mi", "edl"), "fig8": ("forward_mi",),
+                  "fig9": ("reverse_mi",), "fig10": ("edl",), "fig11": ("edl",)}
     if figure in bottleneck:
         return [_learn(recipe, "bottleneck", recipe if recipe != "edl" else "edl_oracle", epochs)
                 for recipe in bottleneck[figure]]

@@ -19,7 +19,7 @@ from edl_torchrl.eval import (EDLEvaluator, plot_curves, plot_reward_landscapes,
 from edl_torchrl.modules import make_beta_actor, make_value_critic
 from edl_torchrl.objectives.sibling_rivalry import SR_HIDDEN_SIZES, SiblingRivalry
 from edl_torchrl.pipelines.options import EDLOptions, RunOptions
-from edl_torchrl.rewards.edl import make_edl_reward
+from edl_torchrl.rewards.edl import centroid_log_likelihood, make_edl_reward
 from edl_torchrl.stages import LearnConfig, StageRunner
 from edl_torchrl.utils import seeded
 
@@ -157,7 +157,7 @@ def save_edl_figures(run_dir, maze, layout, rollouts, per_epoch: dict, skill_ids
     centroids = layout.centroids()
     save_figure(plot_skills(maze, rollouts.positions, skill_ids=rollouts.skill_ids.tolist(), num_colors=layout.num_codes),
                 Path(run_dir) / "skills.png")
-    landscape = plot_reward_landscapes(maze, lambda s, k: -(s.to(centroids) - centroids[k]).pow(2).sum(-1),
+    landscape = plot_reward_landscapes(maze, lambda s, k: centroid_log_likelihood(s.to(centroids), centroids[k]),
                                        layout.num_codes)
     save_figure(landscape, Path(run_dir) / "reward_landscapes.png")
     keys = [k for k in EDL_CURVES if per_epoch.get(k)]

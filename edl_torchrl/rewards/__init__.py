@@ -6,6 +6,7 @@ from edl_torchrl.rewards.edl import (
     EDLLogLikelihoodReward,
     EDLPosteriorReward,
     EDLSiblingRivalryReward,
+    centroid_log_likelihood,
     make_edl_reward,
 )
 from edl_torchrl.rewards.smm import SMMReward
@@ -19,6 +20,7 @@ __all__ = [
     "EDLLogLikelihoodReward",
     "EDLPosteriorReward",
     "EDLSiblingRivalryReward",
+    "centroid_log_likelihood",
     "make_edl_reward",
     "SMMReward",
 ]

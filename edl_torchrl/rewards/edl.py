@@ -33,8 +33,15 @@ __all__ = [
     "EDLSiblingRivalryReward",
     "EDLPosteriorReward",
     "SUCCESS_RADIUS",
+    "centroid_log_likelihood",
     "make_edl_reward",
 ]
+
+
+def centroid_log_likelihood(states: Tensor, goals: Tensor) -> Tensor:
+    """``-||s - c||^2`` of states ``[..., 2]`` to goals ``[..., 2]`` (broadcast) -> ``[...]``: the paper's
+    ``log q(s|z)`` up to a constant; the reward of :class:`EDLLogLikelihoodReward` and of its reward maps."""
+    return -(states - goals).pow(2).sum(-1)
 
 
 
@@ -109,7 +116,7 @@ class EDLLogLikelihoodReward(EDLGoalReward):
     """``r = -||s' - c_z||^2``: the paper's ``log q(s'|z)`` (Gaussian decoder, constants dropped; §11.1)."""
 
     def forward(self, td: TensorDictBase) -> Tensor:
-        return -(self.next_state(td) - self.goal(td)).pow(2).sum(-1, keepdim=True)
+        return centroid_log_likelihood(self.next_state(td), self.goal(td)).unsqueeze(-1)
 
 
 class EDLSiblingRivalryReward(EDLGoalReward):
