@@ -44,7 +44,6 @@ def centroid_log_likelihood(states: Tensor, goals: Tensor) -> Tensor:
     return -(states - goals).pow(2).sum(-1)
 
 
-
 def _centroid_table(centroids: Tensor | VQVAE) -> Tensor:
     if isinstance(centroids, VQVAE):
         centroids = centroids.centroids()
