@@ -3,7 +3,6 @@ Ray Tune sweeps of the recipes (resumable: finished runs are kept), then writes 
 ``<out>/<figure>.json`` (the numbers shown, with CIs over seeds)."""
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from edl_torchrl.paper.plans import DEFAULTS, FIGURES, figure_runs, run_dir
@@ -18,7 +17,7 @@ def run_figure(figure: str, *, seeds: int | None = None, epochs: int | None = No
     from edl_torchrl.eval import save_figure
     from edl_torchrl.paper.figures import BUILDERS
     from edl_torchrl.studies import run_sweeps
-    from edl_torchrl.utils import to_jsonable
+    from edl_torchrl.utils import write_json_atomic
 
     if figure not in DEFAULTS:
         raise ValueError(f"unknown figure {figure!r}; choose one of {', '.join(FIGURES)}")
@@ -35,5 +34,5 @@ def run_figure(figure: str, *, seeds: int | None = None, epochs: int | None = No
     numbers = {"figure": figure, "shows": what, "seeds": seeds, "epochs": epochs or None, **numbers,
                "runs": sorted({str(run_dir(out, p.maze, p.name, 0).parent.parent) for p in plans})}
     save_figure(fig, out / f"{figure}.png")
-    (out / f"{figure}.json").write_text(json.dumps(to_jsonable(numbers, strict=False), indent=1))
+    write_json_atomic(out / f"{figure}.json", numbers, strict=False)
     return numbers

@@ -36,6 +36,7 @@ from edl_torchrl.modules.vqvae import VQVAE
 from edl_torchrl.objectives.vqvae import VQVAELoss
 from edl_torchrl.optim import make_adam
 from edl_torchrl.utils.checkpoint import CHECKPOINT_FILE, read_torch_file
+from edl_torchrl.utils.run import write_json_atomic
 
 __all__ = ["DiscoverConfig", "DiscoverArtifact", "FixedCentroids", "discover", "as_states"]
 
@@ -286,12 +287,8 @@ class FixedCentroids:
     def save_json(self, path: str | os.PathLike) -> Path:
         """Write the layout, codebook included, in :meth:`from_json`'s format: a run keeps its own copy, so its
         skills load the same vectors wherever it is read from and whatever happens to the original file."""
-        import json
-
-        path = Path(path)
-        path.write_text(json.dumps({"centroids": self.goals.tolist(), "codebook": self.skill_vectors.tolist(),
-                                    "source": self.source, "codebook_seed": self.codebook_seed}))
-        return path
+        return write_json_atomic(path, {"centroids": self.goals.tolist(), "codebook": self.skill_vectors.tolist(),
+                                        "source": self.source, "codebook_seed": self.codebook_seed})
 
     @property
     def num_codes(self) -> int:
