@@ -39,11 +39,14 @@ def main(argv=None) -> dict:
     parser.add_argument("--seeds", type=int, nargs="+", required=True)
     parser.add_argument("--out", default="runs/downstream_study")
     parser.add_argument("--address", default=None, help="a running Ray cluster (default: start one here)")
+    parser.add_argument("--cpus-per-trial", type=float, default=1.0,
+                        help="CPUs reserved per trial (trials run one per CPU by default)")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     try:
         skills = parse_skills(args.skills)
-        numbers = run_downstream_study(args.out, args.tasks, skills, args.seeds, extra=extra, address=args.address)
+        numbers = run_downstream_study(args.out, args.tasks, skills, args.seeds, extra=extra, address=args.address,
+                                       cpus_per_trial=args.cpus_per_trial)
     except ValueError as err:
         parser.error(str(err))
     print(open(f"{args.out}/downstream.md").read())

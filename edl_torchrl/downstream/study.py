@@ -54,12 +54,13 @@ def check_study_skills(tasks: Sequence[str], skills: Mapping[str, str], seeds: S
 
 
 def run_downstream_study(out: str | Path, tasks: Sequence[str], skills: Mapping[str, str], seeds: Sequence[int],
-                         extra: Sequence[str] = (), address: str | None = None) -> dict:
+                         extra: Sequence[str] = (), address: str | None = None, cpus_per_trial: float = 1.0) -> dict:
     """Check, run (or resume) every sweep as one Ray Tune run, then write ``out/downstream.json``,
-    ``out/downstream.md`` and ``out/downstream.png``; returns the numbers."""
+    ``out/downstream.md`` and ``out/downstream.png``; returns the numbers. ``cpus_per_trial`` as
+    :func:`~edl_torchrl.studies.run_sweeps` (2 on a 2-core machine: one trial at a time)."""
     check_study_skills(tasks, skills, seeds)
     sweeps = study_sweeps(out, tasks, skills, seeds, extra)
-    run_sweeps(list(sweeps.values()), address=address, name="downstream")
+    run_sweeps(list(sweeps.values()), address=address, cpus_per_trial=cpus_per_trial, name="downstream")
     numbers = study_numbers(sweeps)
     out = Path(out)
     (out / "downstream.json").write_text(json.dumps(numbers, indent=1))
