@@ -82,7 +82,7 @@ class SMMConfig:
     #                                          "frozen": once at collection (the reference, §11.9)
     qvalue_loss: str = "l2"                  # the reference's squared error
     sac_loss: str = "fused"                  # "fused": FusedSACLoss (SACLoss's maths in fused tensor ops,
-    #                                          ~3x faster on CPU); "torchrl": torchrl.objectives.SACLoss
+    #                                          less overhead per update); "torchrl": torchrl.objectives.SACLoss
     actor_q: str = "min"                     # actor loss on min(Q1, Q2) (SAC v2) or "first": Q1 only (the
     #                                          reference, §6; needs sac_loss="fused")
     value_network: bool = False              # True: SAC v1 as the reference (§6): a V(s, z) network and its
@@ -405,15 +405,12 @@ def explore_smm(
     With ``num_envs > 1`` the policy acting in the env lags up to ``num_envs`` updates behind (still one
     update per env step on average); ``num_envs=1`` is the reference's schedule.
 
-    Speed (one CPU thread): the updates dominate (the Collector costs ~1 ms per batched step, hence
-    ``num_envs=10``). ``sac_loss="fused"`` (:class:`~edl_torchrl.objectives.FusedSACLoss`, tested equal to
-    ``SACLoss``) removes the vmap / TensorDict overhead of ``SACLoss`` (~2.3x faster updates); Adam uses
-    PyTorch's fused kernel; the aux minibatch comes from a transform-free view of the same storage, so only
-    the SAC minibatch pays for the reward. ``separate_policies`` evaluates all K heads (4x the actor's
-    arithmetic of the shared network). ``benchmarks/smm_epoch.py`` prints the per-part costs; measured on
-    this project's 2-core Xeon (one thread, lightly loaded): ~12 s/epoch (separate policies) / ~11 s
-    (shared), i.e. ~9-10 min for the paper budget, of which the SAC update ~5-6 ms, the aux update ~2.5 ms,
-    replay sampling + reward ~1 ms per cycle. ``torch.compile`` of the fused loss gained ~8%.
+    Speed (one CPU thread): the updates dominate, hence ``num_envs=10`` (one Collector call per 10 env
+    steps). ``sac_loss="fused"`` (:class:`~edl_torchrl.objectives.FusedSACLoss`, tested equal to ``SACLoss``)
+    removes the vmap / TensorDict overhead of ``SACLoss``; Adam uses PyTorch's fused kernel; the aux minibatch
+    comes from a transform-free view of the same storage, so only the SAC minibatch pays for the reward; with
+    separate policies each row runs through its own head only. ``benchmarks/smm_epoch.py`` prints the cost
+    per cycle next to the code before these changes and a plain-torch floor of the same networks.
 
     Args:
         maze: a maze name or ``Maze``.
