@@ -9,9 +9,10 @@ critics, soft target update). Settings compared (everything else at the defaults
   (``joint_update=False``), the library before issue 15;
 * now: each row through its own head (``"gather"``) and both steps as one backward + one Adam step;
 * floor: the same networks (policy, twin critics, discriminator, VAE encoder and decoder) as plain
-  ``nn.Sequential`` MLPs, forward + backward + one fused Adam step, no sampling and no TorchRL.
+  ``nn.Sequential`` MLPs, forward + backward + one fused Adam step, no sampling and no TorchRL
+  (``--compiled-floor``: also with the forward and backward through ``torch.compile``).
 
-    python benchmarks/smm_epoch.py [--repeats 300] [--epochs 2] [--shared-policy]
+    python benchmarks/smm_epoch.py [--repeats 300] [--epochs 2] [--shared-policy] [--compiled-floor]
 """
 from __future__ import annotations
 
@@ -69,8 +70,9 @@ def cycle_ms(config: SMMConfig, repeats: int) -> float:
     return _ms(cycle, repeats)
 
 
-def floor_ms(config: SMMConfig, repeats: int) -> float:
-    """The same networks' arithmetic in plain torch: forward + backward + one fused Adam step per cycle."""
+def floor_ms(config: SMMConfig, repeats: int, compiled: bool = False) -> float:
+    """The same networks' arithmetic in plain torch: forward + backward + one fused Adam step per cycle
+    (``compiled``: the forward and backward through ``torch.compile``, the best case for kernel overhead)."""
     def mlp(sizes):
         layers = [m for a, b in zip(sizes[:-1], sizes[1:]) for m in (nn.Linear(a, b), nn.ReLU())]
         return nn.Sequential(*layers[:-1])
@@ -82,7 +84,7 @@ def floor_ms(config: SMMConfig, repeats: int) -> float:
     optimizer = torch.optim.Adam(params, lr=1e-3, fused=True)
     s, sa, s2 = torch.randn(b, 2 + k), torch.randn(b, 4 + k), torch.randn(b, 2)
 
-    def step():
+    def loss():
         with torch.no_grad():  # the SAC target (actor and twin critics at s') and the recomputed SMM reward
             actor(s)
             target = torch.min(q1(sa), q2(sa))
@@ -91,8 +93,13 @@ def floor_ms(config: SMMConfig, repeats: int) -> float:
         new = torch.cat([s[:, :2], actor(s)[:, :2], s[:, 2:]], -1)
         actor_loss = -torch.min(q1(new), q2(new)).mean()
         aux_loss = disc(s2).logsumexp(-1).mean() + decoder(encoder(s)[:, :config.vae_code_size]).pow(2).mean()
+        return q_loss + actor_loss + aux_loss
+
+    forward = torch.compile(loss) if compiled else loss
+
+    def step():
         optimizer.zero_grad(set_to_none=True)
-        (q_loss + actor_loss + aux_loss).backward()
+        forward().backward()
         optimizer.step()
     return _ms(step, repeats)
 
@@ -109,6 +116,8 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, default=2, help="epochs of explore_smm to time (first = warm-up)")
     parser.add_argument("--shared-policy", action="store_true", help="one conditioned policy network")
     parser.add_argument("--skip-epochs", action="store_true")
+    parser.add_argument("--compiled-floor", action="store_true",
+                        help="also the floor with torch.compile (needs a C++ compiler; compiles first)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     now = SMMConfig(separate_policies=not args.shared_policy)
@@ -118,6 +127,8 @@ def main() -> None:
           f"{now.batch_size}, 1 thread, load average {load:.2f} on {os.cpu_count()} cores\n")
     cycles = {"before": cycle_ms(before, args.repeats), "now": cycle_ms(now, args.repeats),
               "floor (plain torch)": floor_ms(now, args.repeats)}
+    if args.compiled_floor:
+        cycles["floor (plain torch, torch.compile)"] = floor_ms(now, args.repeats, compiled=True)
     print("| per cycle (1 env step of updates) | ms |\n|---|---:|")
     for name, ms in cycles.items():
         print(f"| {name} | {ms:.2f} |")
