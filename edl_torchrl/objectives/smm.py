@@ -95,8 +95,8 @@ class FusedSACLoss(SACLoss):
 
     What is fused: SACLoss runs the twin critics through ``functorch.vmap`` over a TensorDict of stacked
     parameters and the actor through ``ProbabilisticActor.get_dist`` (a ``TanhNormal`` object per call),
-    which costs several times the networks' own arithmetic on the SMM networks on CPU. Here the twin critics are one batched matmul
-    per layer on the stacked parameters, and the tanh-Gaussian sample and log-prob are written out
+    which costs several times the SMM networks' own arithmetic on CPU. Here the twin critics are one batched
+    matmul per layer on the stacked parameters, and the tanh-Gaussian sample and log-prob are written out
     (TorchRL's ``safetanh`` and the ``TanhNormal`` formula, including the action-scale Jacobian).
 
     Requirements (checked): the actor is a ``ProbabilisticActor`` with a ``TanhNormal`` whose first module
