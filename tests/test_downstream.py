@@ -132,6 +132,25 @@ def test_meta_controller_learns_above_a_random_choice_of_skills():
     assert result.per_epoch()["maze_steps"] == [k * 5 * 20 * 2 * 10 for k in range(1, 7)]
 
 
+def test_best_fixed_sequence_of_skills_is_found_and_reported_without_selection_bias():
+    """Goal (4, 4) of the start room with the compass skills: only right-then-up and up-then-right reach it."""
+    from edl_torchrl.downstream import TaskEvaluator, all_action_sequences
+
+    sequences = all_action_sequences(4, 2)
+    assert sequences.shape == (16, 2) and sequences[:3].tolist() == [[0, 0], [0, 1], [0, 2]]
+    assert len({tuple(row) for row in sequences.tolist()}) == 16
+    task = Task("room_corner", "bottleneck", goal=(4.0, 4.0), radius=0.6, max_calls=2)
+    evaluator = TaskEvaluator(lambda n, seed: compass_env(task, num_envs=n, seed=seed), episode_frames=2,
+                              maze_steps_per_epoch=1, episodes=50)
+    success = evaluator.sequence_success(sequences, 10, seed=0)
+    assert success.shape == (16,)
+    assert success[[1, 4]].min() > 0.5 and success[[0, 2, 3, 5, 6, 7, 8, 10, 11, 12, 13, 14, 15]].max() == 0
+    best = evaluator.best_sequence(4)
+    assert best["best_sequence"] in ([0, 1], [1, 0]) and best["best_sequence_success"] > 0.5
+    assert 0 <= best["best_sequence_screen"] <= 1
+    assert evaluator.best_sequence(4, max_sequences=15)["best_sequence"] is None
+
+
 def test_flat_ppo_env_and_budget_match_the_meta_controller():
     task = get_task("bottleneck_far_corner")
     options = DownstreamOptions(task=task.name, flat=True)
@@ -171,6 +190,7 @@ def test_downstream_recipe_end_to_end_and_bad_skills_runs(tmp_path, skills_run):
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["per_epoch"]["maze_steps"] == [4 * 4 * 50, 2 * 4 * 4 * 50]
     assert final["controller"] == "skills" and final["num_skills"] == 10 and 0 <= final["random_success"] <= 1
+    assert final["best_sequence"] is None  # 10 ** 4 sequences of 4 calls: more than are tried
 
     def refused(argv, match):
         with pytest.raises((ValueError, FileNotFoundError), match=match):
@@ -204,12 +224,14 @@ def test_study_runs_flat_and_meta_controllers_on_ray_and_plots(tmp_path, skills_
     from edl_torchrl.downstream.study import run_downstream_study
 
     numbers = run_downstream_study(tmp_path / "study", ["bottleneck_above_room"], {"edl": str(skills_run)}, [0],
-                                   extra=TINY)
+                                   extra=[*TINY, "--max-calls", "2"])
     rows = numbers["bottleneck_above_room"]
     assert set(rows) == {"flat", "edl"}
     for row in rows.values():
         assert row["seeds"] == [0] and len(row["curve"]) == 2 and row["final"]["n"] == 1
-        assert [p["maze_steps"] for p in row["curve"]] == [4 * 4 * 50, 2 * 4 * 4 * 50]
+        assert [p["maze_steps"] for p in row["curve"]] == [4 * 2 * 50, 2 * 4 * 2 * 50]
+    # 10 skills, 2 calls: the 100 fixed sequences are tried for the meta-controller, not for flat PPO
+    assert rows["edl"]["best_sequence"]["n"] == 1 and rows["flat"]["best_sequence"]["n"] == 0
     for name in ("downstream.md", "downstream.json", "downstream.png"):
         assert (tmp_path / "study" / name).exists()
     assert "| bottleneck_above_room | edl |" in (tmp_path / "study" / "downstream.md").read_text()

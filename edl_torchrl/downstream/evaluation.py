@@ -5,6 +5,10 @@ fresh task env of E rows with a seed derived from the epoch, rolls the policy ou
 worth of frames (stochastic actions, as the policy is trained) and reports the share of episodes that
 reached the goal, with the maze steps the learner had used by then (so meta-controllers, whose frames
 are skill calls, and flat policies, whose frames are maze steps, share one x axis).
+
+:meth:`TaskEvaluator.best_sequence` is the meta-controller's reference: the success of the best fixed
+(open-loop) sequence of skills, found by trying every sequence; it tells a task the skills cannot solve
+from a controller that has not learned to solve it.
 """
 from __future__ import annotations
 
@@ -17,7 +21,7 @@ from torch import nn
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-__all__ = ["TaskEvaluator", "episode_paths", "first_episode_success"]
+__all__ = ["FixedActionSequences", "TaskEvaluator", "all_action_sequences", "episode_paths", "first_episode_success"]
 
 
 def first_episode_success(data: TensorDictBase) -> torch.Tensor:
@@ -46,6 +50,25 @@ def episode_paths(data: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
     return torch.cat([start, steps], dim=1), first_episode_success(data)
 
 
+def all_action_sequences(num_actions: int, length: int) -> torch.Tensor:
+    """``[num_actions ** length, length]`` long: every sequence of ``length`` actions, in lexicographic order."""
+    grids = torch.meshgrid(*[torch.arange(num_actions)] * length, indexing="ij")
+    return torch.stack(grids, -1).reshape(-1, length)
+
+
+class FixedActionSequences:
+    """A policy that plays a fixed action sequence per row: at its t-th call row i takes ``sequences[i, t]``
+    (the last action again after the sequence ends). For one rollout: it counts its calls."""
+
+    def __init__(self, sequences: torch.Tensor) -> None:
+        self.sequences, self.calls = sequences, 0
+
+    def __call__(self, tensordict: TensorDictBase) -> TensorDictBase:
+        step = min(self.calls, self.sequences.shape[1] - 1)
+        self.calls += 1
+        return tensordict.set("action", self.sequences[:, step].to(tensordict.device))
+
+
 class TaskEvaluator:
     """``task_success`` of ``episodes`` episodes of a policy, and ``maze_steps`` used so far.
 
@@ -63,9 +86,10 @@ class TaskEvaluator:
         self.maze_steps_per_epoch = maze_steps_per_epoch
         self.last_rollout: TensorDictBase | None = None
 
-    def rollout(self, policy: nn.Module | None, seed: int) -> TensorDictBase:
-        """One evaluation rollout ``[E, episode_frames]`` (``policy=None``: uniformly random actions)."""
-        env = self.make_env(self.episodes, seed)
+    def rollout(self, policy: Callable | None, seed: int, num_envs: int | None = None) -> TensorDictBase:
+        """One evaluation rollout ``[E, episode_frames]`` (``policy=None``: uniformly random actions; ``num_envs``
+        rows instead of E when given)."""
+        env = self.make_env(num_envs or self.episodes, seed)
         cuda = [env.device] if env.device is not None and env.device.type == "cuda" else []
         with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM), torch.random.fork_rng(devices=cuda):
             torch.manual_seed(seed)  # the evaluation's own stream: it never shifts the learner's sampling
@@ -79,3 +103,26 @@ class TaskEvaluator:
     def random_success(self) -> float:
         """The success rate of uniformly random actions (for a meta-controller: a random skill per call)."""
         return float(first_episode_success(self.rollout(None, self.seed + 999)).float().mean())
+
+    def sequence_success(self, sequences: torch.Tensor, episodes: int, seed: int) -> torch.Tensor:
+        """``[S]``: the success rate of each fixed action sequence ``sequences [S, episode_frames]`` over
+        ``episodes`` episodes each (all S * episodes episodes in one batched rollout)."""
+        rows = sequences.repeat_interleave(episodes, dim=0)
+        data = self.rollout(FixedActionSequences(rows), seed, num_envs=rows.shape[0])
+        return first_episode_success(data).reshape(-1, episodes).float().mean(-1)
+
+    def best_sequence(self, num_actions: int, *, screen_episodes: int = 20,
+                      max_sequences: int = 1000) -> dict[str, Any]:
+        """The best fixed sequence of ``episode_frames`` discrete actions (for a meta-controller: skill calls).
+
+        Every sequence is screened on ``screen_episodes`` episodes; the best one is then evaluated on E fresh
+        episodes, so its ``best_sequence_success`` carries no bias from picking the maximum of noisy
+        estimates. With more than ``max_sequences`` sequences nothing is tried (the values are None)."""
+        if num_actions ** self.episode_frames > max_sequences:
+            return {"best_sequence": None, "best_sequence_success": None, "best_sequence_screen": None}
+        sequences = all_action_sequences(num_actions, self.episode_frames)
+        screen = self.sequence_success(sequences, screen_episodes, self.seed + 998)
+        best = sequences[int(screen.argmax())]
+        held_out = self.sequence_success(best.unsqueeze(0), self.episodes, self.seed + 997)
+        return {"best_sequence": best.tolist(), "best_sequence_success": float(held_out[0]),
+                "best_sequence_screen": float(screen.max())}

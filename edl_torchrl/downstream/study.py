@@ -78,8 +78,8 @@ def _ci(values: Sequence[float]) -> dict:
 
 
 def study_numbers(sweeps: Mapping[tuple[str, str], tuple[SweepSpec, Path]]) -> dict:
-    """Per task and controller: final and best success, random-choice success, and the per-epoch success
-    curve against maze steps, each as mean and 95 % bootstrap CI over seeds."""
+    """Per task and controller: final and best success, random-choice success, the best fixed sequence's
+    success, and the per-epoch success curve against maze steps, each as mean and 95 % bootstrap CI over seeds."""
     numbers: dict = {}
     for (task, label), (_, directory) in sweeps.items():
         _, settings, missing = load_sweep(directory)
@@ -92,7 +92,9 @@ def study_numbers(sweeps: Mapping[tuple[str, str], tuple[SweepSpec, Path]]) -> d
                           **_ci(results.epoch_values("task_success", epoch))})
         numbers.setdefault(task, {})[label] = {
             "final": _ci(results.final_values("task_success")), "best": _ci(results.final_values("best_task_success")),
-            "random": _ci(results.final_values("random_success")), "seeds": results.seeds, "missing": missing,
+            "random": _ci(results.final_values("random_success")),
+            "best_sequence": _ci(results.final_values("best_sequence_success")), "seeds": results.seeds,
+            "missing": missing,
             "curve": curve}
     return numbers
 
@@ -104,12 +106,16 @@ def _cell(stat: dict) -> str:
 
 
 def study_table(numbers: dict) -> str:
-    """A markdown table: per task and controller, final success, best epoch's, random choice's."""
-    lines = ["| task | controller | success, last epoch | success, best epoch | random choice |", "|---|---|---|---|---|"]
+    """A markdown table: per task and controller, final success, best epoch's, random choice's, and the best
+    fixed sequence of skills'."""
+    lines = ["| task | controller | success, last epoch | success, best epoch | random choice | best fixed sequence |",
+             "|---|---|---|---|---|---|"]
     for task, controllers in numbers.items():
         for label, row in controllers.items():
-            lines.append(f"| {task} | {label} | {_cell(row['final'])} | {_cell(row['best'])} | {_cell(row['random'])} |")
-    return "\n".join(lines) + "\n\nCells: mean over seeds [95 % bootstrap CI] (n seeds).\n"
+            cells = (row["final"], row["best"], row["random"], row.get("best_sequence", {"n": 0}))
+            lines.append(f"| {task} | {label} | " + " | ".join(_cell(c) for c in cells) + " |")
+    return "\n".join(lines) + ("\n\nCells: mean over seeds [95 % bootstrap CI] (n seeds). Best fixed sequence: "
+                               "the success of the best open-loop sequence of skills (meta-controllers only).\n")
 
 
 def plot_downstream_study(numbers: dict):

@@ -142,14 +142,17 @@ def run_downstream(args) -> dict:
     runner.run.update_metrics({"evaluation": final})
     save_downstream_figures(runner.run.path, setup, task, result.per_epoch(), options.controller)
     runner.run.mark_stage_done("evaluate", task_success=final["task_success"])
+    best = final.get("best_sequence_success")
     print(f"{runner.run.path}: {task.name} with {name}: success {final['task_success']:.2f} after "
           f"{final['maze_steps']:,} maze steps (random {'skills' if skills else 'actions'}: "
-          f"{final['random_success']:.2f})", file=sys.stderr)
+          f"{final['random_success']:.2f}" + (f"; best fixed sequence of skills {final['best_sequence']}: {best:.2f}"
+                                               if best is not None else "") + ")", file=sys.stderr)
     return final
 
 
 def downstream_evaluation(setup: DownstreamSetup, per_epoch: dict, skills: TrainedSkills | None) -> dict:
-    """The last epoch's success and maze steps, the best epoch's, and a uniformly random controller's."""
+    """The last epoch's success and maze steps, the best epoch's, a uniformly random controller's, and for a
+    meta-controller the best fixed sequence of skills (what the skills allow without feedback)."""
     success = [s for s in per_epoch.get("task_success", []) if s is not None and math.isfinite(s)]  # evaluated epochs
     final = {"task_success": success[-1] if success else float("nan"),
              "best_task_success": max(success) if success else float("nan"),
@@ -158,6 +161,10 @@ def downstream_evaluation(setup: DownstreamSetup, per_epoch: dict, skills: Train
              "controller": "skills" if skills is not None else "flat"}
     if skills is not None:
         final.update(skills_run=str(skills.settings.get("recipe")), num_skills=skills.num_skills)
+        best = setup.evaluator.best_sequence(skills.num_skills)
+        if best["best_sequence"] is not None:  # as the run's skill ids
+            best["best_sequence"] = [int(skills.skill_ids[k]) for k in best["best_sequence"]]
+        final.update(best)
     return final
 
 
