@@ -8,8 +8,10 @@ PPO from scratch on maze actions with the same budget of maze steps.
 
 Any finished EDL or MI run directory gives the skills (``--skills``). Writes into ``--out`` (default
 ``runs/downstream_<task>_<skills run or flat>_s<seed>``): ``metrics.json`` (per-epoch ``task_success`` and
-``maze_steps``; the final evaluation with ``random_success``, a random choice of skills or actions),
-``episodes.png`` (the last evaluation's episodes), ``curves.png``, the controller, logs and checkpoints.
+``maze_steps``; the final evaluation with ``random_success``, a random choice of skills or actions, and for
+skills ``best_sequence`` / ``best_sequence_success``, the best fixed sequence of skill calls when there are at
+most 1000), ``episodes.png`` (the last evaluation's episodes), ``curves.png``, the controller, logs and
+checkpoints.
 """
 from edl_torchrl.cli import downstream_parser
 from edl_torchrl.pipelines.downstream import run_downstream
