@@ -132,7 +132,7 @@ def test_meta_controller_learns_above_a_random_choice_of_skills():
     assert result.per_epoch()["maze_steps"] == [k * 5 * 20 * 2 * 10 for k in range(1, 7)]
 
 
-def test_best_fixed_sequence_of_skills_is_found_and_reported_without_selection_bias():
+def test_best_fixed_sequence_of_skills_is_found_and_reevaluated_on_fresh_episodes():
     """Goal (4, 4) of the start room with the compass skills: only right-then-up and up-then-right reach it."""
     from edl_torchrl.downstream import TaskEvaluator, all_action_sequences
 
@@ -143,12 +143,40 @@ def test_best_fixed_sequence_of_skills_is_found_and_reported_without_selection_b
     evaluator = TaskEvaluator(lambda n, seed: compass_env(task, num_envs=n, seed=seed), episode_frames=2,
                               maze_steps_per_epoch=1, episodes=50)
     success = evaluator.sequence_success(sequences, 10, seed=0)
-    assert success.shape == (16,)
-    assert success[[1, 4]].min() > 0.5 and success[[0, 2, 3, 5, 6, 7, 8, 10, 11, 12, 13, 14, 15]].max() == 0
-    best = evaluator.best_sequence(4)
+    failing = torch.ones(16, dtype=torch.bool)
+    failing[[1, 4]] = False  # (right, up) and (up, right)
+    assert success.shape == (16,) and success[~failing].min() > 0.5 and success[failing].max() == 0
+
+    calls = []
+    screen_then_held_out = evaluator.sequence_success
+
+    def recorded(sequences, episodes, seed):
+        calls.append((sequences.tolist(), episodes, seed))
+        return screen_then_held_out(sequences, episodes, seed)
+
+    evaluator.sequence_success = recorded
+    best = evaluator.best_sequence(4, screen_episodes=10)
     assert best["best_sequence"] in ([0, 1], [1, 0]) and best["best_sequence_success"] > 0.5
-    assert 0 <= best["best_sequence_screen"] <= 1
-    assert evaluator.best_sequence(4, max_sequences=15)["best_sequence"] is None
+    (screened, screen_episodes, screen_seed), (held_out, episodes, held_out_seed) = calls
+    assert len(screened) == 16 and screen_episodes == 10
+    assert held_out == [best["best_sequence"]] and episodes == 50 and held_out_seed != screen_seed
+    assert evaluator.best_sequence(4, max_sequences=15)["best_sequence_success"] is None
+    nowhere = TaskEvaluator(lambda n, seed: compass_env(get_task("bottleneck_far_corner"), num_envs=n, seed=seed),
+                            episode_frames=2, maze_steps_per_epoch=1, episodes=10)
+    assert nowhere.best_sequence(4) == {"best_sequence": None, "best_sequence_success": 0.0,
+                                        "best_sequence_screen": 0.0}
+
+
+def test_the_best_sequence_is_reported_as_the_runs_skill_ids():
+    from types import SimpleNamespace
+
+    from edl_torchrl.pipelines.downstream import downstream_evaluation
+
+    best = {"best_sequence": [1, 0], "best_sequence_success": 0.5, "best_sequence_screen": 0.6}
+    setup = SimpleNamespace(evaluator=SimpleNamespace(random_success=lambda: 0.0, best_sequence=lambda k: dict(best)))
+    skills = SimpleNamespace(settings={"recipe": "edl"}, num_skills=4, skill_ids=[3, 7, 8, 9])
+    final = downstream_evaluation(setup, {"task_success": [0.5], "maze_steps": [1]}, skills)
+    assert final["best_sequence"] == [7, 3] and final["best_sequence_success"] == 0.5
 
 
 def test_flat_ppo_env_and_budget_match_the_meta_controller():
@@ -190,7 +218,7 @@ def test_downstream_recipe_end_to_end_and_bad_skills_runs(tmp_path, skills_run):
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["per_epoch"]["maze_steps"] == [4 * 4 * 50, 2 * 4 * 4 * 50]
     assert final["controller"] == "skills" and final["num_skills"] == 10 and 0 <= final["random_success"] <= 1
-    assert final["best_sequence"] is None  # 10 ** 4 sequences of 4 calls: more than are tried
+    assert final["best_sequence_success"] is None  # 10 ** 4 sequences of 4 calls: more than are tried
 
     def refused(argv, match):
         with pytest.raises((ValueError, FileNotFoundError), match=match):
@@ -231,7 +259,7 @@ def test_study_runs_flat_and_meta_controllers_on_ray_and_plots(tmp_path, skills_
         assert row["seeds"] == [0] and len(row["curve"]) == 2 and row["final"]["n"] == 1
         assert [p["maze_steps"] for p in row["curve"]] == [4 * 2 * 50, 2 * 4 * 2 * 50]
     # 10 skills, 2 calls: the 100 fixed sequences are tried for the meta-controller, not for flat PPO
-    assert rows["edl"]["best_sequence"]["n"] == 1 and rows["flat"]["best_sequence"]["n"] == 0
+    assert rows["edl"]["best_sequence_success"]["n"] == 1 and rows["flat"]["best_sequence_success"]["n"] == 0
     for name in ("downstream.md", "downstream.json", "downstream.png"):
         assert (tmp_path / "study" / name).exists()
     assert "| bottleneck_above_room | edl |" in (tmp_path / "study" / "downstream.md").read_text()

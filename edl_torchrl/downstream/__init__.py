@@ -10,9 +10,9 @@
 The pipeline that trains a meta-controller (or a flat PPO baseline) on a task is
 :func:`edl_torchrl.pipelines.downstream.run_downstream` (``recipes/downstream.py``).
 """
-from .evaluation import FixedActionSequences, TaskEvaluator, all_action_sequences, episode_paths, first_episode_success
+from .evaluation import TaskEvaluator, all_action_sequences, episode_paths, first_episode_success
 from .skill_env import SKILL_INPUT_KEYS, SkillsAsActionsEnv
 from .tasks import TASKS, Task, TaskSuccess, get_task
 
-__all__ = ["FixedActionSequences", "SKILL_INPUT_KEYS", "SkillsAsActionsEnv", "TASKS", "Task", "TaskEvaluator",
-           "TaskSuccess", "all_action_sequences", "episode_paths", "first_episode_success", "get_task"]
+__all__ = ["SKILL_INPUT_KEYS", "SkillsAsActionsEnv", "TASKS", "Task", "TaskEvaluator", "TaskSuccess",
+           "all_action_sequences", "episode_paths", "first_episode_success", "get_task"]

@@ -12,7 +12,7 @@ from a controller that has not learned to solve it.
 """
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import torch
@@ -21,7 +21,7 @@ from torch import nn
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-__all__ = ["FixedActionSequences", "TaskEvaluator", "all_action_sequences", "episode_paths", "first_episode_success"]
+__all__ = ["TaskEvaluator", "all_action_sequences", "episode_paths", "first_episode_success"]
 
 
 def first_episode_success(data: TensorDictBase) -> torch.Tensor:
@@ -56,19 +56,6 @@ def all_action_sequences(num_actions: int, length: int) -> torch.Tensor:
     return torch.stack(grids, -1).reshape(-1, length)
 
 
-class FixedActionSequences:
-    """A policy that plays a fixed action sequence per row: at its t-th call row i takes ``sequences[i, t]``
-    (the last action again after the sequence ends). For one rollout: it counts its calls."""
-
-    def __init__(self, sequences: torch.Tensor) -> None:
-        self.sequences, self.calls = sequences, 0
-
-    def __call__(self, tensordict: TensorDictBase) -> TensorDictBase:
-        step = min(self.calls, self.sequences.shape[1] - 1)
-        self.calls += 1
-        return tensordict.set("action", self.sequences[:, step].to(tensordict.device))
-
-
 class TaskEvaluator:
     """``task_success`` of ``episodes`` episodes of a policy, and ``maze_steps`` used so far.
 
@@ -86,14 +73,17 @@ class TaskEvaluator:
         self.maze_steps_per_epoch = maze_steps_per_epoch
         self.last_rollout: TensorDictBase | None = None
 
-    def rollout(self, policy: Callable | None, seed: int, num_envs: int | None = None) -> TensorDictBase:
+    def rollout(self, policy: Callable | None, seed: int, num_envs: int | None = None,
+                actions: Sequence[torch.Tensor] | None = None) -> TensorDictBase:
         """One evaluation rollout ``[E, episode_frames]`` (``policy=None``: uniformly random actions; ``num_envs``
-        rows instead of E when given)."""
+        rows instead of E when given; ``actions``: one precomputed action per frame instead of a policy)."""
         env = self.make_env(num_envs or self.episodes, seed)
         cuda = [env.device] if env.device is not None and env.device.type == "cuda" else []
+        if actions is not None:
+            actions = [action.to(env.device) for action in actions]
         with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM), torch.random.fork_rng(devices=cuda):
             torch.manual_seed(seed)  # the evaluation's own stream: it never shifts the learner's sampling
-            return env.rollout(self.episode_frames, policy, break_when_any_done=False)
+            return env.rollout(self.episode_frames, policy, actions=actions, break_when_any_done=False)
 
     def __call__(self, actor: nn.Module, epoch: int) -> dict[str, Any]:
         self.last_rollout = self.rollout(actor, self.seed + 1000 * epoch)
@@ -106,22 +96,27 @@ class TaskEvaluator:
 
     def sequence_success(self, sequences: torch.Tensor, episodes: int, seed: int) -> torch.Tensor:
         """``[S]``: the success rate of each fixed action sequence ``sequences [S, episode_frames]`` over
-        ``episodes`` episodes each (all S * episodes episodes in one batched rollout)."""
+        ``episodes`` episodes each (all S * episodes episodes in one batched, open-loop rollout)."""
         rows = sequences.repeat_interleave(episodes, dim=0)
-        data = self.rollout(FixedActionSequences(rows), seed, num_envs=rows.shape[0])
+        data = self.rollout(None, seed, num_envs=rows.shape[0], actions=rows.T.unbind(0))
         return first_episode_success(data).reshape(-1, episodes).float().mean(-1)
 
     def best_sequence(self, num_actions: int, *, screen_episodes: int = 20,
                       max_sequences: int = 1000) -> dict[str, Any]:
         """The best fixed sequence of ``episode_frames`` discrete actions (for a meta-controller: skill calls).
 
-        Every sequence is screened on ``screen_episodes`` episodes; the best one is then evaluated on E fresh
-        episodes, so its ``best_sequence_success`` carries no bias from picking the maximum of noisy
-        estimates. With more than ``max_sequences`` sequences nothing is tried (the values are None)."""
+        Every sequence is screened on ``screen_episodes`` episodes and the screen's best is evaluated on E
+        fresh episodes: ``best_sequence_success`` is an unbiased estimate for that sequence, so a lower bound
+        on the best sequence's (a sequence that rarely succeeds can be missed by the screen), while
+        ``best_sequence_screen``, the screen's maximum, is biased upwards. When no screened episode succeeds,
+        ``best_sequence`` is None and the success 0; with more than ``max_sequences`` sequences nothing is
+        tried (all values None)."""
         if num_actions ** self.episode_frames > max_sequences:
             return {"best_sequence": None, "best_sequence_success": None, "best_sequence_screen": None}
         sequences = all_action_sequences(num_actions, self.episode_frames)
         screen = self.sequence_success(sequences, screen_episodes, self.seed + 998)
+        if not bool(screen.max() > 0):
+            return {"best_sequence": None, "best_sequence_success": 0.0, "best_sequence_screen": 0.0}
         best = sequences[int(screen.argmax())]
         held_out = self.sequence_success(best.unsqueeze(0), self.episodes, self.seed + 997)
         return {"best_sequence": best.tolist(), "best_sequence_success": float(held_out[0]),

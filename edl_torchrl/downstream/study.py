@@ -93,8 +93,8 @@ def study_numbers(sweeps: Mapping[tuple[str, str], tuple[SweepSpec, Path]]) -> d
         numbers.setdefault(task, {})[label] = {
             "final": _ci(results.final_values("task_success")), "best": _ci(results.final_values("best_task_success")),
             "random": _ci(results.final_values("random_success")),
-            "best_sequence": _ci(results.final_values("best_sequence_success")), "seeds": results.seeds,
-            "missing": missing,
+            "best_sequence_success": _ci(results.final_values("best_sequence_success")),
+            "seeds": results.seeds, "missing": missing,
             "curve": curve}
     return numbers
 
@@ -112,10 +112,11 @@ def study_table(numbers: dict) -> str:
              "|---|---|---|---|---|---|"]
     for task, controllers in numbers.items():
         for label, row in controllers.items():
-            cells = (row["final"], row["best"], row["random"], row.get("best_sequence", {"n": 0}))
+            cells = (row["final"], row["best"], row["random"], row["best_sequence_success"])
             lines.append(f"| {task} | {label} | " + " | ".join(_cell(c) for c in cells) + " |")
     return "\n".join(lines) + ("\n\nCells: mean over seeds [95 % bootstrap CI] (n seeds). Best fixed sequence: "
-                               "the success of the best open-loop sequence of skills (meta-controllers only).\n")
+                               "the held-out success of the open-loop sequence of skills a screen of all sequences picks (a lower bound "
+                               "on the best one's; meta-controllers only).\n")
 
 
 def plot_downstream_study(numbers: dict):

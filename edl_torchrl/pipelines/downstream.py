@@ -142,11 +142,9 @@ def run_downstream(args) -> dict:
     runner.run.update_metrics({"evaluation": final})
     save_downstream_figures(runner.run.path, setup, task, result.per_epoch(), options.controller)
     runner.run.mark_stage_done("evaluate", task_success=final["task_success"])
-    best = final.get("best_sequence_success")
     print(f"{runner.run.path}: {task.name} with {name}: success {final['task_success']:.2f} after "
           f"{final['maze_steps']:,} maze steps (random {'skills' if skills else 'actions'}: "
-          f"{final['random_success']:.2f}" + (f"; best fixed sequence of skills {final['best_sequence']}: {best:.2f}"
-                                               if best is not None else "") + ")", file=sys.stderr)
+          f"{final['random_success']:.2f}{_best_sequence_note(final)})", file=sys.stderr)
     return final
 
 
@@ -166,6 +164,14 @@ def downstream_evaluation(setup: DownstreamSetup, per_epoch: dict, skills: Train
             best["best_sequence"] = [int(skills.skill_ids[k]) for k in best["best_sequence"]]
         final.update(best)
     return final
+
+
+def _best_sequence_note(final: dict) -> str:
+    if final.get("best_sequence") is not None:
+        return f"; best fixed sequence of skills {final['best_sequence']}: {final['best_sequence_success']:.2f}"
+    if final.get("best_sequence_success") is not None:
+        return "; no fixed sequence of skills reached the goal"
+    return ""
 
 
 def save_downstream_figures(run_dir: Path, setup: DownstreamSetup, task: Task, per_epoch: dict, controller: str) -> None:
