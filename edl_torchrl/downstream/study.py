@@ -114,9 +114,9 @@ def study_table(numbers: dict) -> str:
         for label, row in controllers.items():
             cells = (row["final"], row["best"], row["random"], row["best_sequence_success"])
             lines.append(f"| {task} | {label} | " + " | ".join(_cell(c) for c in cells) + " |")
-    return "\n".join(lines) + ("\n\nCells: mean over seeds [95 % bootstrap CI] (n seeds). Best fixed sequence: "
-                               "the held-out success of the open-loop sequence of skills a screen of all sequences picks (a lower bound "
-                               "on the best one's; meta-controllers only).\n")
+    return "\n".join(lines) + ("\n\nCells: mean over seeds [95 % bootstrap CI] (n seeds). Best fixed sequence: the "
+                               "held-out success of the open-loop sequence of skills a screen of all sequences "
+                               "picks (a lower bound on the best one's; meta-controllers only).\n")
 
 
 def plot_downstream_study(numbers: dict):
