@@ -10,9 +10,10 @@ critics, soft target update). Settings compared (everything else at the defaults
 * now: each row through its own head (``"gather"``) and both steps as one backward + one Adam step;
 * floor: the same networks (policy, twin critics, discriminator, VAE encoder and decoder) as plain
   ``nn.Sequential`` MLPs, forward + backward + one fused Adam step, no sampling and no TorchRL
-  (``--compiled-floor``: also with the forward and backward through ``torch.compile``).
+  (``--compiled-floor``: also with the forward and backward through ``torch.compile``);
+* ``--compiled-update``: "now" with the learner's ``joint_loss`` through ``torch.compile``.
 
-    python benchmarks/smm_epoch.py [--repeats 300] [--epochs 2] [--shared-policy] [--compiled-floor]
+    python benchmarks/smm_epoch.py [--repeats 300] [--epochs 2] [--shared-policy] [--compiled-floor] [--compiled-update]
 """
 from __future__ import annotations
 
@@ -53,10 +54,13 @@ def _transitions(n: int, num_skills: int):
                                 "truncated": flags}}, batch_size=[n])
 
 
-def cycle_ms(config: SMMConfig, repeats: int) -> float:
-    """ms per cycle (two replay samples, the SMM reward, the aux and SAC steps) on a 5k-transition buffer."""
+def cycle_ms(config: SMMConfig, repeats: int, compiled: bool = False) -> float:
+    """ms per cycle (two replay samples, the SMM reward, the aux and SAC steps) on a 5k-transition buffer
+    (``compiled``: the learner's ``joint_loss`` through ``torch.compile``, compile time excluded)."""
     torch.manual_seed(0)
     learner = SMMLearner(config, "cpu")
+    if compiled:
+        learner.joint_loss = torch.compile(learner.joint_loss)
     sac_replay, aux_replay = make_smm_replay_buffers(learner.reward, 5000, config.batch_size, config.reward_mode)
     sac_replay.extend(_transitions(5000, config.num_skills))
 
@@ -118,6 +122,8 @@ def main() -> None:
     parser.add_argument("--skip-epochs", action="store_true")
     parser.add_argument("--compiled-floor", action="store_true",
                         help="also the floor with torch.compile (needs a C++ compiler; compiles first)")
+    parser.add_argument("--compiled-update", action="store_true",
+                        help="also the library's cycle with its joint loss through torch.compile (compiles first)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     now = SMMConfig(separate_policies=not args.shared_policy)
@@ -127,6 +133,8 @@ def main() -> None:
           f"{now.batch_size}, 1 thread, load average {load:.2f} on {os.cpu_count()} cores\n")
     cycles = {"before": cycle_ms(before, args.repeats), "now": cycle_ms(now, args.repeats),
               "floor (plain torch)": floor_ms(now, args.repeats)}
+    if args.compiled_update:
+        cycles["now, joint loss through torch.compile"] = cycle_ms(now, args.repeats, compiled=True)
     if args.compiled_floor:
         cycles["floor (plain torch, torch.compile)"] = floor_ms(now, args.repeats, compiled=True)
     print("| per cycle (1 env step of updates) | ms |\n|---|---:|")

@@ -289,9 +289,17 @@ class SMMLearner(torch.nn.Module):
         ``sac_update`` whenever the SAC batch's rewards do not depend on the aux step: frozen rewards, or
         recomputed ones sampled before it (rewards of the models as they were at the start of the cycle).
         """
-        self._step(self._aux_loss(aux_batch) + self._sac_loss(sac_batch), self.optimizers["optim"])
+        self._step(self.joint_loss(aux_batch, sac_batch), self.optimizers["optim"])
         self.target_updater.step()
         self._count += 1
+
+    def joint_loss(self, aux_batch: TensorDict, sac_batch: TensorDict) -> torch.Tensor:
+        """The scalar ``joint_update`` differentiates: aux loss (discriminator + VAE) plus SAC loss.
+
+        A separate method so it can be replaced, e.g. by ``torch.compile(learner.joint_loss)`` (timed by
+        ``benchmarks/smm_epoch.py --compiled-update``).
+        """
+        return self._aux_loss(aux_batch) + self._sac_loss(sac_batch)
 
     @staticmethod
     def _step(loss: torch.Tensor, optimizer) -> None:
