@@ -5,15 +5,20 @@ A cycle is what SMM does per env step once the buffer is warm: sample an aux and
 one with the SMM reward recomputed), one aux step (discriminator + VAE) and one SAC step (actor, twin
 critics, soft target update). Settings compared (everything else at the defaults):
 
-* before: every policy head on every row (``policy_routing="dense"``) and the aux and SAC steps in turn
-  (``joint_update=False``), the library before issue 15;
-* now: each row through its own head (``"gather"``) and both steps as one backward + one Adam step;
+* before: every policy head on every row (``policy_routing="dense"``), the aux and SAC steps in turn
+  (``joint_update=False``) and denormal floats computed as such (``flush_denormals=False``), the library
+  before issue 15;
+* now: each row through its own head (``"gather"``), both steps as one backward + one Adam step, denormals
+  flushed to zero while training;
 * floor: the same networks (policy, twin critics, discriminator, VAE encoder and decoder) as plain
   ``nn.Sequential`` MLPs, forward + backward + one fused Adam step, no sampling and no TorchRL
   (``--compiled-floor``: also with the forward and backward through ``torch.compile``);
 * ``--compiled-update``: "now" with the learner's ``joint_loss`` through ``torch.compile``.
 
-    python benchmarks/smm_epoch.py [--repeats 300] [--epochs 2] [--shared-policy] [--compiled-floor] [--compiled-update]
+The cycle rows start from fresh networks; the epoch rows train, so they also show what denormals cost once
+dead units' Adam moments have decayed into them (``now, denormals not flushed``).
+
+    python benchmarks/smm_epoch.py [--repeats 300] [--epochs 4] [--shared-policy] [--compiled-floor] [--compiled-update]
 """
 from __future__ import annotations
 
@@ -117,7 +122,8 @@ def epoch_seconds(config: SMMConfig, epochs: int) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeats", type=int, default=300)
-    parser.add_argument("--epochs", type=int, default=2, help="epochs of explore_smm to time (first = warm-up)")
+    parser.add_argument("--epochs", type=int, default=4,
+                        help="epochs of explore_smm per setting; all but the first (warm-up) are timed")
     parser.add_argument("--shared-policy", action="store_true", help="one conditioned policy network")
     parser.add_argument("--skip-epochs", action="store_true")
     parser.add_argument("--compiled-floor", action="store_true",
@@ -127,7 +133,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     now = SMMConfig(separate_policies=not args.shared_policy)
-    before = dataclasses.replace(now, policy_routing="dense", joint_update=False)
+    before = dataclasses.replace(now, policy_routing="dense", joint_update=False, flush_denormals=False)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"SMM, policy {'shared' if args.shared_policy else 'separate (K heads)'}, hidden {now.hidden}, batch "
           f"{now.batch_size}, 1 thread, load average {load:.2f} on {os.cpu_count()} cores\n")
@@ -143,7 +149,9 @@ def main() -> None:
     if args.skip_epochs:
         return
     print("\n| setting | s / epoch (1000 env steps) | paper budget (50 epochs) |\n|---|---:|---:|")
-    for name, config in (("before", before), ("now", now)):
+    settings = (("before", before), ("now", now),
+                ("now, denormals not flushed", dataclasses.replace(now, flush_denormals=False)))
+    for name, config in settings:
         seconds = epoch_seconds(config, args.epochs)
         print(f"| {name} | {seconds:.2f} | {seconds * 50 / 60:.1f} min |")
 

@@ -317,6 +317,24 @@ def test_same_seed_same_run(reward_mode):
     assert first.metrics[-1]["loss_qvalue"] == second.metrics[-1]["loss_qvalue"]
     assert first.metrics[-1]["updates"] == 100
 
+@pytest.mark.parametrize("flush", [True, False])
+def test_updates_run_with_denormals_flushed_unless_disabled(monkeypatch, flush):
+    from edl_torchrl.stages.smm import SMMRun
+
+    if not torch.set_flush_denormal(False):
+        pytest.skip("this CPU cannot flush denormals")
+    seen, update = [], SMMRun._update
+
+    def recording_update(self):
+        seen.append(bool(torch.tensor([1e-40]) * 1.0 == 0))
+        update(self)
+    monkeypatch.setattr(SMMRun, "_update", recording_update)
+    config = SMMConfig(epochs=1, steps_per_epoch=100, warmup_steps=50, hidden=(16,), flush_denormals=flush)
+    explore_smm("square", config, seed=0, progress=False)
+    assert seen and all(f == flush for f in seen)
+    assert not bool(torch.tensor([1e-40]) * 1.0 == 0)  # the caller's default afterwards
+
+
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     """A tiny SMM run on the bottleneck maze (3 x 600 steps), interrupted after 2 epochs and resumed."""

@@ -16,6 +16,7 @@ from edl_torchrl.utils import (
     make_logger,
     save_checkpoint,
     seed_everything,
+    denormals_flushed,
     seeded,
 )
 
@@ -129,6 +130,25 @@ def test_seeded_block_leaves_the_callers_rng_alone():
     assert torch.equal(torch.rand(3), expected_after)  # the caller's stream continues as if nothing happened
     with seeded(7):
         assert torch.equal(torch.rand(3), inside)
+
+
+def _flushing() -> bool:
+    """Whether the CPU treats a float32 denormal as zero right now."""
+    return bool(torch.tensor([1e-40]) * 1.0 == 0)
+
+
+def test_denormals_flushed_inside_the_block_only():
+    if not torch.set_flush_denormal(False):
+        pytest.skip("this CPU cannot flush denormals")
+    assert not _flushing()
+    with denormals_flushed():
+        assert _flushing()
+    assert not _flushing()
+    with denormals_flushed(enabled=False):
+        assert not _flushing()
+    with pytest.raises(RuntimeError), denormals_flushed():
+        raise RuntimeError("the block fails")
+    assert not _flushing()  # off again after an error too
 
 
 def test_corrupt_files_are_named_with_a_way_out(tmp_path):

@@ -87,6 +87,8 @@ class SMMConfig:
     #                                          reference, §6; needs sac_loss="fused")
     value_network: bool = False              # True: SAC v1 as the reference (§6): a V(s, z) network and its
     #                                          polyak target give the Q target; needs sac_loss="torchrl"
+    flush_denormals: bool = True             # CPU: denormal floats as zero while training (dead units' Adam
+    #                                          moments decay into denormals, which the CPU computes far slower)
     save_states_every: int = 5               # save_buffer_freq
     states_epoch: int | None = None          # which saved buffer the Discover stage reads (None: last)
 
@@ -417,7 +419,9 @@ def explore_smm(
     steps). ``sac_loss="fused"`` (:class:`~edl_torchrl.objectives.FusedSACLoss`, tested equal to ``SACLoss``)
     removes the vmap / TensorDict overhead of ``SACLoss``; Adam uses PyTorch's fused kernel; the aux minibatch
     comes from a transform-free view of the same storage, so only the SAC minibatch pays for the reward; with
-    separate policies each row runs through its own head only. ``benchmarks/smm_epoch.py`` prints the cost
+    separate policies each row runs through its own head only; denormal floats are flushed to zero while it
+    trains (``flush_denormals``: otherwise the Adam moments of dead units decay into denormals and slow every
+    later update). ``benchmarks/smm_epoch.py`` prints the cost
     per cycle next to the code before these changes and a plain-torch floor of the same networks.
 
     Args:
@@ -433,7 +437,7 @@ def explore_smm(
         logger: optional TorchRL logger; scalars ``train/...`` with env steps as the step.
         progress: print a progress line.
     """
-    from edl_torchrl.utils import seeded
+    from edl_torchrl.utils import denormals_flushed, seeded
 
     if isinstance(maze, str):
         from edl_torchrl.envs import get_maze
@@ -442,7 +446,8 @@ def explore_smm(
     config = config if config is not None else SMMConfig.for_maze(getattr(maze, "name", "square"))
     if not isinstance(config, SMMConfig):
         raise TypeError(f"config must be an SMMConfig, got {type(config).__name__}")
-    with seeded(seed, device):  # network initialisation, SAC sampling, replay sampling
+    # seeded: network initialisation, SAC sampling, replay sampling; denormals_flushed: see its docstring
+    with seeded(seed, device), denormals_flushed(config.flush_denormals):
         smm = SMMRun(maze, config, run_dir, torch.device(device), seed, resume)
         smm.train(logger, progress)
     return smm.finish()

@@ -1,7 +1,7 @@
 """Run utilities: run directories and JSON artifacts, loggers, checkpoints, timers."""
 from .checkpoint import CHECKPOINT_FILE, load_checkpoint, read_torch_file, save_checkpoint
-from .run import (CorruptFileError, RunDir, log_scalars, make_logger, read_json, replace_atomically, seed_everything,
-                  seeded, to_jsonable, write_json_atomic)
+from .run import (CorruptFileError, RunDir, denormals_flushed, log_scalars, make_logger, read_json, replace_atomically,
+                  seed_everything, seeded, to_jsonable, write_json_atomic)
 from .timing import SectionTimer
 
 __all__ = [
@@ -9,6 +9,7 @@ __all__ = [
     "CorruptFileError",
     "RunDir",
     "SectionTimer",
+    "denormals_flushed",
     "load_checkpoint",
     "log_scalars",
     "make_logger",

@@ -254,6 +254,27 @@ def log_scalars(logger, scalars: Mapping[str, Any], step: int, prefix: str = "")
 
 
 @contextlib.contextmanager
+def denormals_flushed(enabled: bool = True):
+    """Run a block with the CPU's denormal floats treated as zero (``torch.set_flush_denormal``), then off again.
+
+    Why: a parameter whose gradient stays exactly zero (a dead ReLU unit, say) has an Adam first moment that
+    decays by beta1 per step into the denormal range (below ~1e-38 in float32), where x86 CPUs compute tens
+    of times slower; after a few thousand updates a sizeable share of the optimiser state is denormal and
+    every step pays for it. Flushing changes only values that small. It acts on the calling thread (the
+    library trains on one CPU thread) and leaves CUDA alone; afterwards flushing is off, torch's default.
+    ``enabled=False`` runs the block unchanged.
+    """
+    if not enabled:
+        yield
+        return
+    torch.set_flush_denormal(True)
+    try:
+        yield
+    finally:
+        torch.set_flush_denormal(False)
+
+
+@contextlib.contextmanager
 def seeded(seed: int, device: str | torch.device = "cpu"):
     """Run a block with torch's global RNG seeded by ``seed`` (e.g. network initialisation), restoring the
     caller's RNG state afterwards: library code seeds what it needs without touching the global state."""
