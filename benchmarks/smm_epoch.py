@@ -65,7 +65,9 @@ def cycle_ms(config: SMMConfig, repeats: int, compiled: bool = False) -> float:
     torch.manual_seed(0)
     learner = SMMLearner(config, "cpu")
     if compiled:
-        learner.joint_loss = torch.compile(learner.joint_loss)
+        # aten's random ops inside the graph: Inductor's own CPU randn is slow (the VAE's noise dominated the
+        # compiled graph), and they keep eager's random stream
+        learner.joint_loss = torch.compile(learner.joint_loss, options={"fallback_random": True})
     sac_replay, aux_replay = make_smm_replay_buffers(learner.reward, 5000, config.batch_size, config.reward_mode)
     sac_replay.extend(_transitions(5000, config.num_skills))
 

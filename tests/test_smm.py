@@ -317,6 +317,7 @@ def test_same_seed_same_run(reward_mode):
     assert first.metrics[-1]["loss_qvalue"] == second.metrics[-1]["loss_qvalue"]
     assert first.metrics[-1]["updates"] == 100
 
+
 @pytest.mark.parametrize("flush", [True, False])
 def test_updates_run_with_denormals_flushed_unless_disabled(monkeypatch, flush):
     from edl_torchrl.stages.smm import SMMRun
