@@ -11,12 +11,12 @@ from edl_torchrl.utils import (
     CorruptFileError,
     RunDir,
     SectionTimer,
+    denormals_flushed,
     load_checkpoint,
     log_scalars,
     make_logger,
     save_checkpoint,
     seed_everything,
-    denormals_flushed,
     seeded,
 )
 
