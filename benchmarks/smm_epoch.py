@@ -13,12 +13,13 @@ critics, soft target update). Settings compared (everything else at the defaults
 * floor: the same networks (policy, twin critics, discriminator, VAE encoder and decoder) as plain
   ``nn.Sequential`` MLPs, forward + backward + one fused Adam step, no sampling and no TorchRL
   (``--compiled-floor``: also with the forward and backward through ``torch.compile``);
-* ``--compiled-update``: "now" with the learner's ``joint_loss`` through ``torch.compile``.
+* ``--compiled-update``: "now" with ``SMMConfig(compile_update=True)``: the joint loss, forward and backward,
+  through ``torch.compile`` as one graph (cycle and epoch rows).
 
 The cycle rows start from fresh networks; the epoch rows train, so they also show what denormals cost once
 dead units' Adam moments have decayed into them (``now, denormals not flushed``).
 
-    python benchmarks/smm_epoch.py [--repeats 300] [--epochs 4] [--shared-policy] [--compiled-floor] [--compiled-update]
+    python benchmarks/smm_epoch.py [--repeats 300] [--epochs 5] [--shared-policy] [--compiled-floor] [--compiled-update]
 """
 from __future__ import annotations
 
@@ -59,15 +60,11 @@ def _transitions(n: int, num_skills: int):
                                 "truncated": flags}}, batch_size=[n])
 
 
-def cycle_ms(config: SMMConfig, repeats: int, compiled: bool = False) -> float:
+def cycle_ms(config: SMMConfig, repeats: int) -> float:
     """ms per cycle (two replay samples, the SMM reward, the aux and SAC steps) on a 5k-transition buffer
-    (``compiled``: the learner's ``joint_loss`` through ``torch.compile``, compile time excluded)."""
+    (with ``compile_update``, compile time excluded: the warm-up calls compile)."""
     torch.manual_seed(0)
     learner = SMMLearner(config, "cpu")
-    if compiled:
-        # aten's random ops inside the graph: Inductor's own CPU randn is slow (the VAE's noise dominated the
-        # compiled graph), and they keep eager's random stream
-        learner.joint_loss = torch.compile(learner.joint_loss, options={"fallback_random": True})
     sac_replay, aux_replay = make_smm_replay_buffers(learner.reward, 5000, config.batch_size, config.reward_mode)
     sac_replay.extend(_transitions(5000, config.num_skills))
 
@@ -115,34 +112,41 @@ def floor_ms(config: SMMConfig, repeats: int, compiled: bool = False) -> float:
     return _ms(step, repeats)
 
 
-def epoch_seconds(config: SMMConfig, epochs: int) -> float:
-    """Seconds per epoch of explore_smm after the first (warm-up) epoch, square maze."""
+def epoch_seconds(config: SMMConfig, epochs: int) -> tuple[float, float]:
+    """``(s per epoch, once)`` of explore_smm on the square maze: the mean over epochs 3.., and what epoch 2
+    (the first with updates: epoch 1 fills the buffer) took beyond it (``compile_update``: the compile).
+    The paper budget is then ``50 * per_epoch + once``, a slight overestimate (epoch 1 has no updates)."""
     artifact = explore_smm("square", dataclasses.replace(config, epochs=epochs), seed=0, progress=False)
-    return sum(m["epoch_time"] for m in artifact.metrics[1:]) / max(len(artifact.metrics) - 1, 1)
+    times = [m["epoch_time"] for m in artifact.metrics]
+    per_epoch = sum(times[2:]) / len(times[2:])
+    return per_epoch, max(times[1] - per_epoch, 0.0)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeats", type=int, default=300)
-    parser.add_argument("--epochs", type=int, default=4,
-                        help="epochs of explore_smm per setting; all but the first (warm-up) are timed")
+    parser.add_argument("--epochs", type=int, default=5,
+                        help="epochs of explore_smm per setting (>= 3): epochs 3.. are timed")
     parser.add_argument("--shared-policy", action="store_true", help="one conditioned policy network")
     parser.add_argument("--skip-epochs", action="store_true")
     parser.add_argument("--compiled-floor", action="store_true",
                         help="also the floor with torch.compile (needs a C++ compiler; compiles first)")
     parser.add_argument("--compiled-update", action="store_true",
-                        help="also the library's cycle with its joint loss through torch.compile (compiles first)")
+                        help="also SMMConfig(compile_update=True): cycle and epoch rows (compiles first)")
     args = parser.parse_args()
+    if args.epochs < 3:
+        parser.error(f"--epochs must be >= 3 (epochs 3.. are timed), got {args.epochs}")
     torch.set_num_threads(1)
     now = SMMConfig(separate_policies=not args.shared_policy)
     before = dataclasses.replace(now, policy_routing="dense", joint_update=False, flush_denormals=False)
+    compiled = dataclasses.replace(now, compile_update=True)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"SMM, policy {'shared' if args.shared_policy else 'separate (K heads)'}, hidden {now.hidden}, batch "
           f"{now.batch_size}, 1 thread, load average {load:.2f} on {os.cpu_count()} cores\n")
     cycles = {"before": cycle_ms(before, args.repeats), "now": cycle_ms(now, args.repeats),
               "floor (plain torch)": floor_ms(now, args.repeats)}
     if args.compiled_update:
-        cycles["now, joint loss through torch.compile"] = cycle_ms(now, args.repeats, compiled=True)
+        cycles["now, compile_update=True"] = cycle_ms(compiled, args.repeats)
     if args.compiled_floor:
         cycles["floor (plain torch, torch.compile)"] = floor_ms(now, args.repeats, compiled=True)
     print("| per cycle (1 env step of updates) | ms |\n|---|---:|")
@@ -150,12 +154,15 @@ def main() -> None:
         print(f"| {name} | {ms:.2f} |")
     if args.skip_epochs:
         return
-    print("\n| setting | s / epoch (1000 env steps) | paper budget (50 epochs) |\n|---|---:|---:|")
+    print("\n| setting | s / epoch (1000 env steps) | once (epoch 2 beyond that) | paper budget (50 epochs) |"
+          "\n|---|---:|---:|---:|")
     settings = (("before", before), ("now", now),
                 ("now, denormals not flushed", dataclasses.replace(now, flush_denormals=False)))
+    if args.compiled_update:
+        settings += (("now, compile_update=True", compiled),)
     for name, config in settings:
-        seconds = epoch_seconds(config, args.epochs)
-        print(f"| {name} | {seconds:.2f} | {seconds * 50 / 60:.1f} min |")
+        seconds, once = epoch_seconds(config, args.epochs)
+        print(f"| {name} | {seconds:.2f} | {once:.1f} s | {(seconds * 50 + once) / 60:.1f} min |")
 
 
 if __name__ == "__main__":

@@ -174,6 +174,8 @@ FLAGS: list[Flag] = [
        lambda: ("min", "first")),
     _F("SMMConfig", "value_network", "--value-network", "SAC v1 with a V(s, z) network, as the original "
        "(needs --sac-loss torchrl)", switch=True),
+    _F("SMMConfig", "compile_update", "--compile-update", "the update's loss, forward and backward, through "
+       "torch.compile (needs a C++ compiler; compiles once, then faster updates)", switch=True),
     _F("SMMConfig", "adam", "--adam", "Adam's eps before bias correction (original, as the original code) or "
        "after it (torch)", _choices("edl_torchrl.optim", "ADAM_FORMS")),
 ]

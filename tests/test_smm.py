@@ -2,6 +2,7 @@
 import copy
 import dataclasses
 import math
+import shutil
 
 import pytest
 import torch
@@ -33,6 +34,22 @@ def _transitions(n: int, seed: int = 0, terminated_fraction: float = 0.0) -> Ten
 
 
 # ------------------------------------------------------------------------------------------ networks
+@pytest.mark.parametrize("compiled", [False, True])
+def test_mask_free_relu_has_relus_values_and_gradients(compiled):
+    from edl_torchrl.modules.activations import MaskFreeReLU, mask_free_relu
+
+    if compiled and shutil.which("c++") is None and shutil.which("g++") is None:
+        pytest.skip("torch.compile on the CPU needs a C++ compiler")
+    x = torch.tensor([[-1.5, 0.0, 2.0], [3.0, -0.1, 0.5]], requires_grad=True)
+    weights = torch.tensor([[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]])
+    fn = torch.compile(lambda t: (mask_free_relu(t) * weights).sum()) if compiled else \
+        (lambda t: (mask_free_relu(t) * weights).sum())
+    (grad,) = torch.autograd.grad(fn(x), x)
+    (expected,) = torch.autograd.grad((torch.relu(x) * weights).sum(), x)
+    torch.testing.assert_close(grad, expected)
+    assert torch.equal(MaskFreeReLU()(x), torch.relu(x)) and isinstance(MaskFreeReLU(), torch.nn.ReLU)
+
+
 def test_actor_actions_in_range_and_log_std_clamped():
     actor = make_mixture_actor(K)
     td = actor(_transitions(256).exclude("action"))
@@ -293,8 +310,54 @@ def test_joint_update_equals_the_aux_and_sac_steps_in_turn(value_network):
         torch.testing.assert_close(a, b, msg=name, rtol=1e-5, atol=1e-6)
 
 
+needs_compiler = pytest.mark.skipif(shutil.which("c++") is None and shutil.which("g++") is None,
+                                    reason="torch.compile on the CPU needs a C++ compiler")
+
+
+@needs_compiler
+@pytest.mark.parametrize("separate", [True, False])
+def test_compiled_joint_update_equals_eager(separate):
+    """compile_update: the same parameters after several updates as eager (same noise), from one graph."""
+    config = SMMConfig(hidden=(32, 32), separate_policies=separate)
+    torch.manual_seed(0)
+    eager = SMMLearner(config, "cpu")
+    torch.manual_seed(0)
+    compiled = SMMLearner(dataclasses.replace(config, compile_update=True), "cpu")
+    for step in range(3):  # batches with different per-skill counts: the routing's width changes
+        aux_batch, sac_batch = _transitions(64, seed=2 * step + 1), _transitions(64, seed=2 * step + 2)
+        for learner in (eager, compiled):
+            torch.manual_seed(5 + step)
+            learner.joint_update(aux_batch.clone(), sac_batch.clone())
+    for (name, a), b in zip(compiled.state_dict().items(), eager.state_dict().values()):
+        torch.testing.assert_close(a, b, msg=name, rtol=1e-4, atol=1e-5)
+    assert compiled.pop_stats()["loss_qvalue"] == pytest.approx(eager.pop_stats()["loss_qvalue"], rel=1e-4)
+
+
+@needs_compiler
+def test_compiled_joint_loss_is_one_graph():
+    """Fails loudly if torch stops capturing the routing's data-dependent width (dynamo's
+    ``capture_scalar_outputs``, a private option) and the loss splits into several graphs."""
+    from edl_torchrl.stages.smm import compile_joint_loss
+
+    assert hasattr(torch._dynamo.config, "capture_scalar_outputs")
+    learner = SMMLearner(SMMConfig(hidden=(32, 32)), "cpu")
+    with torch._dynamo.config.patch(capture_scalar_outputs=True):
+        explanation = torch._dynamo.explain(learner.joint_loss)(_transitions(64, seed=1), _transitions(64, seed=2))
+    assert (explanation.graph_count, explanation.graph_break_count) == (1, 0), explanation.break_reasons
+    compiled = compile_joint_loss(learner.joint_loss)
+    torch.manual_seed(0)
+    value = compiled(_transitions(64, seed=1), _transitions(64, seed=2))
+    torch.manual_seed(0)
+    torch.testing.assert_close(value, learner.joint_loss(_transitions(64, seed=1), _transitions(64, seed=2)),
+                               rtol=1e-5, atol=1e-5)
+
+
 # ------------------------------------------------------------------------------------------ config / artifact
 def test_config_validation_and_maze_defaults():
+    with pytest.raises(ValueError, match="compile_update"):
+        SMMConfig(compile_update=True, joint_update=False)
+    with pytest.raises(ValueError, match="compile_update"):
+        SMMConfig(compile_update=True, sac_loss="torchrl")
     with pytest.raises(ValueError, match="reward_mode"):
         SMMConfig(reward_mode="sometimes")
     with pytest.raises(ValueError, match="sac_loss"):

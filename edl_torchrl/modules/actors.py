@@ -21,6 +21,7 @@ from torch import nn
 from torchrl.data import Bounded, Categorical
 from torchrl.modules import MLP, ProbabilisticActor, ValueOperator
 
+from edl_torchrl.modules.activations import MaskFreeReLU
 from edl_torchrl.modules.distributions import BetaConcentrations, ScaledBeta
 from edl_torchrl.modules.specs import record_spec
 
@@ -86,7 +87,7 @@ class ConcatMLP(nn.Module):
         hidden: Sequence[int] = (128, 128),
         *,
         normalize_inputs: bool = False,
-        activation_class: type[nn.Module] = nn.ReLU,
+        activation_class: type[nn.Module] = MaskFreeReLU,
         device=None,
     ) -> None:
         super().__init__()

@@ -26,6 +26,8 @@ from torchrl.data import Bounded
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 from tensordict.nn import TensorDictModule
 
+from edl_torchrl.modules.activations import MaskFreeReLU, mask_free_relu
+
 
 __all__ = ["SkillMixtureMLP", "GaussianHead", "make_mixture_actor", "make_q_critic", "make_state_value"]
 
@@ -79,7 +81,7 @@ class SkillMixtureMLP(nn.Module):
         for i, (w, b) in enumerate(zip(self.weights, self.biases)):
             x = torch.baddbmm(b, x.expand(self.num_skills, -1, -1) if i == 0 else x, w)
             if i < last:
-                x = torch.relu(x)
+                x = mask_free_relu(x)
         return x
 
     def _dense(self, observation: torch.Tensor, skill: torch.Tensor) -> torch.Tensor:
@@ -93,8 +95,11 @@ class SkillMixtureMLP(nn.Module):
         if n == 0:
             return observation.new_empty(0, self.weights[-1].shape[-1])
         skill_id = skill.argmax(-1)
-        counts = torch.bincount(skill_id, minlength=k)
+        counts = torch.nn.functional.one_hot(skill_id, k).sum(0)  # [K] (bincount's shape depends on the data)
         width = int(counts.max())  # one host read per call (free on the CPU)
+        # always true (pigeonhole); under torch.compile they bound the data-dependent width for Inductor
+        torch._check(width * k >= n)
+        torch._check(width <= n)
         order = torch.argsort(skill_id, stable=True)
         sorted_ids = skill_id.index_select(0, order)
         rank = torch.arange(n, device=observation.device) - (torch.cumsum(counts, 0) - counts).index_select(0, sorted_ids)
@@ -110,7 +115,7 @@ class _SharedSkillMLP(nn.Module):
     def __init__(self, in_features: int, out_features: int, hidden: Sequence[int], device=None) -> None:
         super().__init__()
         self.net = MLP(in_features=in_features, out_features=out_features, num_cells=list(hidden),
-                       activation_class=nn.ReLU, device=device)
+                       activation_class=MaskFreeReLU, device=device)
 
     def forward(self, observation: torch.Tensor, skill: torch.Tensor) -> torch.Tensor:
         return self.net(torch.cat([observation, skill.to(observation.dtype)], -1))
@@ -185,7 +190,7 @@ def make_q_critic(
     ``SACLoss(num_qvalue_nets=2)`` makes the twin copies.
     """
     net = MLP(in_features=obs_dim + action_dim + num_skills, out_features=1, num_cells=list(hidden),
-              activation_class=nn.ReLU, device=device)
+              activation_class=MaskFreeReLU, device=device)
     return ValueOperator(net, in_keys=list(in_keys), out_keys=["state_action_value"])
 
 
@@ -200,5 +205,5 @@ def make_state_value(
     """V(s, z): a ``ValueOperator`` MLP on ``concat(s, one_hot z)`` → ``"state_value"`` (the reference's SAC v1
     value network, 6 → 128×3 → 1; ``SACLoss(value_network=...)`` adds its polyak target)."""
     net = MLP(in_features=obs_dim + num_skills, out_features=1, num_cells=list(hidden),
-              activation_class=nn.ReLU, device=device)
+              activation_class=MaskFreeReLU, device=device)
     return ValueOperator(net, in_keys=list(in_keys), out_keys=["state_value"])

@@ -15,6 +15,8 @@ import torch
 from torch import nn
 from torchrl.modules import MLP
 
+from edl_torchrl.modules.activations import MaskFreeReLU
+
 __all__ = ["VAEDensity"]
 
 
@@ -37,9 +39,9 @@ class VAEDensity(nn.Module):
             raise ValueError(f"input_dim and code_size must be >= 1, got {input_dim}, {code_size}")
         self.input_dim, self.code_size = int(input_dim), int(code_size)
         self.encoder = MLP(in_features=input_dim, out_features=2 * code_size, num_cells=list(hidden),
-                           activation_class=nn.ReLU, device=device)
+                           activation_class=MaskFreeReLU, device=device)
         self.decoder = MLP(in_features=code_size, out_features=input_dim, num_cells=list(hidden),
-                           activation_class=nn.ReLU, device=device)
+                           activation_class=MaskFreeReLU, device=device)
 
     def encode(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(mu, logvar)`` of q(c | x), each ``[*B, code_size]``."""

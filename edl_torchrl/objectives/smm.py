@@ -21,6 +21,7 @@ from torchrl.modules import TanhNormal
 from torchrl.modules.distributions.utils import safetanh_noeps
 from torchrl.objectives import LossModule, SACLoss
 
+from edl_torchrl.modules.activations import mask_free_relu
 from edl_torchrl.modules.vae import VAEDensity
 
 __all__ = ["VAELoss", "FusedSACLoss"]
@@ -152,7 +153,7 @@ class FusedSACLoss(SACLoss):
         for i, (weight, bias) in enumerate(layers):
             x = torch.baddbmm(bias.unsqueeze(1), x, weight.transpose(1, 2))
             if i < last:
-                x = torch.relu(x)
+                x = mask_free_relu(x)
         return x.squeeze(-1)
 
     def _sample(self, inputs: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:

@@ -25,7 +25,8 @@ from edl_torchrl.optim import ADAM_FORMS, make_adam
 from edl_torchrl.stages.exploration import load_states, save_states
 from edl_torchrl.utils.checkpoint import CHECKPOINT_FILE
 
-__all__ = ["SMMArtifact", "SMMConfig", "SMMLearner", "SMM_STORED_KEYS", "explore_smm", "make_smm_replay_buffers"]
+__all__ = ["SMMArtifact", "SMMConfig", "SMMLearner", "SMM_STORED_KEYS", "compile_joint_loss", "explore_smm",
+           "make_smm_replay_buffers"]
 
 
 _REWARD_MODES = ("recompute", "frozen")
@@ -89,6 +90,9 @@ class SMMConfig:
     #                                          polyak target give the Q target; needs sac_loss="torchrl"
     flush_denormals: bool = True             # CPU: denormal floats as zero while training (dead units' Adam
     #                                          moments decay into denormals, which the CPU computes far slower)
+    compile_update: bool = False             # the joint loss (forward + backward) through torch.compile: one
+    #                                          graph (needs joint_update, sac_loss="fused" and a C++ compiler;
+    #                                          compiles once at the first update)
     save_states_every: int = 5               # save_buffer_freq
     states_epoch: int | None = None          # which saved buffer the Discover stage reads (None: last)
 
@@ -105,6 +109,9 @@ class SMMConfig:
             raise ValueError("actor_q='first' (the reference's Q1-only actor loss) needs sac_loss='fused'")
         if self.value_network and self.sac_loss != "torchrl":
             raise ValueError("value_network=True (SAC v1, the reference's V network) needs sac_loss='torchrl'")
+        if self.compile_update and not (self.joint_update and self.sac_loss == "fused"):
+            raise ValueError("compile_update=True compiles the joint loss: it needs joint_update=True and "
+                             "sac_loss='fused'")
         for name in ("num_skills", "epochs", "steps_per_epoch", "batch_size", "num_envs", "max_episode_steps"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -273,6 +280,8 @@ class SMMLearner(torch.nn.Module):
                                                       form=config.adam)}
         self._stats: dict[str, torch.Tensor] = {}
         self._count = 0
+        if config.compile_update:
+            self.joint_loss = compile_joint_loss(self.joint_loss)
 
     def aux_update(self, batch: TensorDict) -> None:
         """One aux step: discriminator cross-entropy + beta-VAE loss (``joint_update=False``)."""
@@ -338,6 +347,28 @@ class SMMLearner(torch.nn.Module):
         stats["updates"] = self._count
         self._stats, self._count = {}, 0
         return stats
+
+
+def compile_joint_loss(joint_loss):
+    """``joint_loss`` through ``torch.compile`` as one graph (forward and backward), for ``compile_update``.
+
+    * ``fallback_random``: the VAE's and the policy's noise come from aten's generators, so the compiled
+      loss draws the same numbers as eager (Inductor's own CPU ``randn`` was most of the graph's time);
+    * dynamo's ``capture_scalar_outputs``: the per-skill routing of the separate policies reads its block
+      width from the batch (``int(counts.max())``); captured as a data-dependent size, the whole loss stays
+      one graph (otherwise it splits into several and runs slower than eager). The option is torch's
+      private dynamo config, set only while the loss runs; without it (a torch that lacks it) the loss
+      still compiles, in several graphs.
+    """
+    compiled = torch.compile(joint_loss, options={"fallback_random": True})
+    config = getattr(torch._dynamo, "config", None)
+    if config is None or not hasattr(config, "capture_scalar_outputs"):
+        return compiled
+
+    def run(*args, **kwargs):
+        with config.patch(capture_scalar_outputs=True):
+            return compiled(*args, **kwargs)
+    return run
 
 
 def make_smm_replay_buffers(reward, capacity: int, batch_size: int = 128, reward_mode: str = "recompute",
