@@ -19,7 +19,7 @@ critics, soft target update). Settings compared (everything else at the defaults
 The cycle rows start from fresh networks; the epoch rows train, so they also show what denormals cost once
 dead units' Adam moments have decayed into them (``now, denormals not flushed``).
 
-    python benchmarks/smm_epoch.py [--repeats 300] [--epochs 5] [--shared-policy] [--compiled-floor] [--compiled-update]
+    python benchmarks/smm_epoch.py [--repeats 300] [--epochs 4] [--shared-policy] [--compiled-floor] [--compiled-update]
 """
 from __future__ import annotations
 
@@ -113,20 +113,19 @@ def floor_ms(config: SMMConfig, repeats: int, compiled: bool = False) -> float:
 
 
 def epoch_seconds(config: SMMConfig, epochs: int) -> tuple[float, float]:
-    """``(s per epoch, once)`` of explore_smm on the square maze: the mean over epochs 3.., and what epoch 2
-    (the first with updates: epoch 1 fills the buffer) took beyond it (``compile_update``: the compile).
-    The paper budget is then ``50 * per_epoch + once``, a slight overestimate (epoch 1 has no updates)."""
+    """``(s per epoch, epoch 1)`` of explore_smm on the square maze: the mean over epochs 2.., and epoch 1,
+    which fills the buffer and runs only its last few updates (with ``compile_update`` these compile the
+    loss). The paper budget is ``epoch 1 + 49 * per_epoch``."""
     artifact = explore_smm("square", dataclasses.replace(config, epochs=epochs), seed=0, progress=False)
     times = [m["epoch_time"] for m in artifact.metrics]
-    per_epoch = sum(times[2:]) / len(times[2:])
-    return per_epoch, max(times[1] - per_epoch, 0.0)
+    return sum(times[1:]) / len(times[1:]), times[0]
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeats", type=int, default=300)
-    parser.add_argument("--epochs", type=int, default=5,
-                        help="epochs of explore_smm per setting (>= 3): epochs 3.. are timed")
+    parser.add_argument("--epochs", type=int, default=4,
+                        help="epochs of explore_smm per setting (>= 2): epochs 2.. are timed")
     parser.add_argument("--shared-policy", action="store_true", help="one conditioned policy network")
     parser.add_argument("--skip-epochs", action="store_true")
     parser.add_argument("--compiled-floor", action="store_true",
@@ -134,8 +133,8 @@ def main() -> None:
     parser.add_argument("--compiled-update", action="store_true",
                         help="also SMMConfig(compile_update=True): cycle and epoch rows (compiles first)")
     args = parser.parse_args()
-    if args.epochs < 3:
-        parser.error(f"--epochs must be >= 3 (epochs 3.. are timed), got {args.epochs}")
+    if args.epochs < 2:
+        parser.error(f"--epochs must be >= 2 (epochs 2.. are timed), got {args.epochs}")
     torch.set_num_threads(1)
     now = SMMConfig(separate_policies=not args.shared_policy)
     before = dataclasses.replace(now, policy_routing="dense", joint_update=False, flush_denormals=False)
@@ -154,15 +153,15 @@ def main() -> None:
         print(f"| {name} | {ms:.2f} |")
     if args.skip_epochs:
         return
-    print("\n| setting | s / epoch (1000 env steps) | once (epoch 2 beyond that) | paper budget (50 epochs) |"
+    print("\n| setting | s / epoch (1000 env steps) | epoch 1 (fills the buffer; compiles) | paper budget (50 epochs) |"
           "\n|---|---:|---:|---:|")
     settings = (("before", before), ("now", now),
                 ("now, denormals not flushed", dataclasses.replace(now, flush_denormals=False)))
     if args.compiled_update:
         settings += (("now, compile_update=True", compiled),)
     for name, config in settings:
-        seconds, once = epoch_seconds(config, args.epochs)
-        print(f"| {name} | {seconds:.2f} | {once:.1f} s | {(seconds * 50 + once) / 60:.1f} min |")
+        seconds, first = epoch_seconds(config, args.epochs)
+        print(f"| {name} | {seconds:.2f} | {first:.1f} s | {(first + 49 * seconds) / 60:.1f} min |")
 
 
 if __name__ == "__main__":
