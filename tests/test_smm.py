@@ -2,7 +2,6 @@
 import copy
 import dataclasses
 import math
-import shutil
 
 import pytest
 import torch
@@ -35,11 +34,11 @@ def _transitions(n: int, seed: int = 0, terminated_fraction: float = 0.0) -> Ten
 
 # ------------------------------------------------------------------------------------------ networks
 @pytest.mark.parametrize("compiled", [False, True])
-def test_mask_free_relu_has_relus_values_and_gradients(compiled):
+def test_mask_free_relu_has_relus_values_and_gradients(compiled, request):
     from edl_torchrl.modules.activations import MaskFreeReLU, mask_free_relu
 
-    if compiled and shutil.which("c++") is None and shutil.which("g++") is None:
-        pytest.skip("torch.compile on the CPU needs a C++ compiler")
+    if compiled:
+        request.getfixturevalue("cpu_compile")
     x = torch.tensor([[-1.5, 0.0, 2.0], [3.0, -0.1, 0.5]], requires_grad=True)
     weights = torch.tensor([[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]])
     fn = torch.compile(lambda t: (mask_free_relu(t) * weights).sum()) if compiled else \
@@ -310,13 +309,8 @@ def test_joint_update_equals_the_aux_and_sac_steps_in_turn(value_network):
         torch.testing.assert_close(a, b, msg=name, rtol=1e-5, atol=1e-6)
 
 
-needs_compiler = pytest.mark.skipif(shutil.which("c++") is None and shutil.which("g++") is None,
-                                    reason="torch.compile on the CPU needs a C++ compiler")
-
-
-@needs_compiler
 @pytest.mark.parametrize("separate", [True, False])
-def test_compiled_joint_update_equals_eager(separate):
+def test_compiled_joint_update_equals_eager(separate, cpu_compile):
     """compile_update: the same parameters after several updates as eager (same noise), from one graph."""
     config = SMMConfig(hidden=(32, 32), separate_policies=separate)
     torch.manual_seed(0)
@@ -333,8 +327,7 @@ def test_compiled_joint_update_equals_eager(separate):
     assert compiled.pop_stats()["loss_qvalue"] == pytest.approx(eager.pop_stats()["loss_qvalue"], rel=1e-4)
 
 
-@needs_compiler
-def test_compiled_joint_loss_is_one_graph():
+def test_compiled_joint_loss_is_one_graph(cpu_compile):
     """Fails loudly if torch stops capturing the routing's data-dependent width (dynamo's
     ``capture_scalar_outputs``, a private option) and the loss splits into several graphs."""
     from edl_torchrl.stages.smm import compile_joint_loss
