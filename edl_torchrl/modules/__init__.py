@@ -1,4 +1,5 @@
 """Networks: distributions, policy/critic builders, skill discriminators."""
+from edl_torchrl.modules.activations import MaskFreeReLU, mask_free_relu
 from edl_torchrl.modules.actors import (
     ConcatMLP,
     RunningNormalizer,
@@ -20,6 +21,8 @@ register_builder("SkillDiscriminator", SkillDiscriminator)
 register_builder("GaussianSkillModel", GaussianSkillModel)
 
 __all__ = [
+    "MaskFreeReLU",
+    "mask_free_relu",
     "BetaConcentrations",
     "ConcatMLP",
     "GaussianSkillModel",

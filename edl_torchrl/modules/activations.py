@@ -1,11 +1,10 @@
 """ReLU for networks that may go through ``torch.compile``: the backward reads the saved output.
 
-Traced by ``torch.compile``, PyTorch's own ReLU saves a boolean mask ``out <= 0`` for its backward, and
-Inductor's CPU code stores boolean tensors element by element (there is no vectorised ``bool`` store on
-AVX-512 / AVX2 in torch 2.13): about 20x eager's time for that one kernel, more than the matmuls of the
-small SMM networks around it (``benchmarks/smm_epoch.py --compiled-update`` shows the effect). Here the
-backward is ``grad * sign(out)``, computed from the float output that the next layer saves anyway, so no
-boolean tensor is stored. The gradient equals ReLU's: 1 where the output is positive, 0 elsewhere.
+Traced by ``torch.compile``, PyTorch's own ReLU saves a boolean mask ``out <= 0`` for its backward. The
+kernel Inductor writes for the CPU to store it is slow: on torch 2.13, with AVX-512 or AVX2 code, about
+20x eager's time for a ``[2, 128, 128]`` mask, more than the matmul before it. Here the backward is
+``grad * sign(out)``, computed from the float output, which the next layer saves anyway, so no boolean
+tensor is stored. The gradient equals ReLU's: 1 where the output is positive, 0 elsewhere.
 
 Eager calls (not compiling) run ``torch.relu`` itself, so eager code pays nothing for this.
 """
