@@ -78,3 +78,33 @@ def test_skills_as_actions_env_and_task_on_cuda():
     assert rollout["next", "path"].device.type == "cuda" and torch.isfinite(rollout["next", "path"]).all()
     with pytest.raises(ValueError, match="skill indices"):
         env.step(env.reset().set("action", torch.full((4,), 7, device=CUDA)))
+
+
+def test_smm_compiled_update_on_cuda():
+    """compile_update on the GPU: the compiled joint update equals eager's (same noise) after two steps."""
+    from tensordict import TensorDict
+
+    from edl_torchrl.stages import SMMLearner
+
+    def transitions(n: int, seed: int) -> TensorDict:
+        g = torch.Generator().manual_seed(seed)
+        z = torch.randint(0, 4, (n,), generator=g)
+        onehot, flags = torch.nn.functional.one_hot(z, 4).float(), torch.zeros(n, 1, dtype=torch.bool)
+        return TensorDict({"observation": torch.rand(n, 2, generator=g) * 4, "skill": onehot, "skill_id": z,
+                           "action": torch.rand(n, 2, generator=g) * 1.9 - 0.95,
+                           "next": {"observation": torch.rand(n, 2, generator=g) * 4, "skill": onehot, "skill_id": z,
+                                    "reward": torch.randn(n, 1, generator=g), "done": flags, "terminated": flags}},
+                          batch_size=[n]).to(CUDA)
+
+    config = SMMConfig(hidden=(32, 32))
+    torch.manual_seed(0)
+    eager = SMMLearner(config, CUDA)
+    torch.manual_seed(0)
+    compiled = SMMLearner(SMMConfig(hidden=(32, 32), compile_update=True), CUDA)
+    for step in range(2):
+        aux_batch, sac_batch = transitions(64, 2 * step + 1), transitions(64, 2 * step + 2)
+        for learner in (eager, compiled):
+            torch.manual_seed(5 + step)
+            learner.joint_update(aux_batch.clone(), sac_batch.clone())
+    for (name, a), b in zip(compiled.state_dict().items(), eager.state_dict().values()):
+        torch.testing.assert_close(a, b, msg=name, rtol=1e-3, atol=1e-4)

@@ -364,10 +364,12 @@ def test_config_validation_and_maze_defaults():
 
 
 # ------------------------------------------------------------------------------------------ end to end
-@pytest.mark.parametrize("reward_mode", ["recompute", "frozen"])
-def test_same_seed_same_run(reward_mode):
+@pytest.mark.parametrize("reward_mode, compile_update", [("recompute", False), ("frozen", False), ("recompute", True)])
+def test_same_seed_same_run(reward_mode, compile_update, request):
+    if compile_update:
+        request.getfixturevalue("cpu_compile")
     config = SMMConfig(epochs=2, steps_per_epoch=100, warmup_steps=50, num_envs=10, hidden=(32, 32),
-                       save_states_every=2, reward_mode=reward_mode)
+                       save_states_every=2, reward_mode=reward_mode, compile_update=compile_update)
     first, second = (explore_smm("square", config, seed=3, progress=False) for _ in range(2))
     torch.testing.assert_close(first.states()["observation"], second.states()["observation"])
     assert first.metrics[-1]["loss_qvalue"] == second.metrics[-1]["loss_qvalue"]
