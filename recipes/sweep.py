@@ -40,7 +40,9 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     summarize = commands.add_parser("summarize", help="summary.md, summary.csv, curves.png, skills.png of sweeps")
     summarize.add_argument("directories", nargs="+", metavar="directory")
     summarize.add_argument("--out", default=None, help="where a summary of several sweeps goes (required for several)")
-    summarize.add_argument("--labels", nargs="*", default=None, help="one label per directory (default: their names)")
+    summarize.add_argument("--labels", nargs="*", default=None,
+                           help="one label per directory (default: their names); directories with the same label "
+                                "are pooled (their seeds must differ)")
     summarize.add_argument("--epochs", type=int, nargs="*", default=[], help="also tabulate per-epoch metrics here")
     summarize.add_argument("--curves", nargs="*", default=None, help="per-epoch metrics to draw (default: the main ones)")
     extra = []

@@ -120,3 +120,35 @@ def test_trials_of_several_sweeps_are_named_by_their_sweep_directory(tmp_path):
     plans.append((None, tmp_path / "far_corner" / "edl", [], None))
     assert _trial_label(plans, plans[2][1], trial) == "far_corner/edl seed=0"
     assert _trial_label(plans[:1], plans[0][1], trial) == "seed=0"
+
+
+def _fake_sweep(directory, seeds, coverage_by_seed):
+    """A finished sweep directory written by hand: per seed, a 2-epoch ``cell_coverage`` curve."""
+    spec = SweepSpec("smm", seeds=tuple(seeds), extra=("--epochs", "2"))
+    directory.mkdir(parents=True)
+    (directory / "sweep.json").write_text(json.dumps(spec.to_json()))
+    for trial in plan_trials(spec, directory):
+        trial.run_dir.mkdir(parents=True)
+        curve = coverage_by_seed[trial.seed]
+        (trial.run_dir / "metrics.json").write_text(json.dumps({"per_epoch": {"cell_coverage": curve}}))
+        (trial.run_dir / DONE_FILE).write_text("{}")
+
+
+def test_summaries_pool_sweeps_by_label_and_pair_seeds(tmp_path):
+    eager = {0: [0.5, 0.6], 1: [0.7, 0.8], 2: [0.2, 0.9], 3: [0.9, 0.4]}
+    shifted = {seed: [v + 0.01 * (1 + seed % 2) for v in curve] for seed, curve in eager.items()}
+    _fake_sweep(tmp_path / "eager_a", [0, 1], eager)
+    _fake_sweep(tmp_path / "eager_b", [2, 3], eager)
+    _fake_sweep(tmp_path / "other", [0, 1, 2, 3], shifted)
+    summary = summarize_sweeps([tmp_path / "eager_a", tmp_path / "eager_b", tmp_path / "other"], tmp_path / "out",
+                               labels=["eager", "eager", "other"], epochs=[2]).read_text()
+    assert "| metric | eager: default | other: default |" in summary  # the two eager sweeps pooled
+    assert "| cell_coverage @ epoch 2 | 0.675 [" in summary and "(4) |" in summary
+    # seeds vary far more than the shift: unpaired, the CI spans 0; paired by seed it is +0.01..+0.02 on 4 seeds
+    unpaired = summary.split("Difference from")[1].split("Paired by seed")[0]
+    paired = summary.split("Paired by seed")[1]
+    row = next(line for line in unpaired.splitlines() if line.startswith("| cell_coverage @ epoch 2 |"))
+    assert row.startswith("| cell_coverage @ epoch 2 | +0.015 [-") and not row.endswith("** |")
+    assert "| cell_coverage @ epoch 2 | +0.015 [+0.01, +0.02] (4) ** |" in paired
+    with pytest.raises(SweepError, match=r"seed\(s\) \[0, 1\] are in two of the sweeps"):
+        summarize_sweeps([tmp_path / "eager_a", tmp_path / "eager_a"], tmp_path / "x", labels=["e", "e"])

@@ -81,17 +81,34 @@ class SettingResults:
     finals: list[dict[str, float]] = field(default_factory=list)
     curves: list[dict[str, list]] = field(default_factory=list)
 
+    def seed_values(self, key: str, epoch: int | None = None) -> dict[int, float]:
+        """``{seed: value}``: the final scalar ``key`` (``epoch=None``; NaN where a seed lacks it), or its
+        per-epoch value at ``epoch`` (1-based) for every seed that reached it."""
+        out = {}
+        for seed, final, curve in zip(self.seeds, self.finals, self.curves):
+            if epoch is None:
+                out[seed] = final.get(key, math.nan)
+                continue
+            values = curve.get(key) or []
+            if len(values) >= epoch and isinstance(values[epoch - 1], (int, float)):
+                out[seed] = float(values[epoch - 1])
+        return out
+
     def final_values(self, key: str) -> list[float]:
-        return [f.get(key, math.nan) for f in self.finals]
+        return list(self.seed_values(key).values())
 
     def epoch_values(self, key: str, epoch: int) -> list[float]:
         """The per-epoch scalar ``key`` at ``epoch`` (1-based) of every seed that reached it."""
-        out = []
-        for curve in self.curves:
-            values = curve.get(key) or []
-            if len(values) >= epoch and isinstance(values[epoch - 1], (int, float)):
-                out.append(float(values[epoch - 1]))
-        return out
+        return list(self.seed_values(key, epoch).values())
+
+    def pool(self, other: "SettingResults") -> None:
+        """Add ``other``'s seeds (the same setting run in another sweep); the seeds must differ."""
+        shared = sorted(set(self.seeds) & set(other.seeds))
+        if shared:
+            raise SweepError(f"{self.label!r}: seed(s) {shared} are in two of the sweeps pooled under this label")
+        self.seeds += other.seeds
+        self.finals += other.finals
+        self.curves += other.curves
 
 
 def _scalars(row: dict) -> dict[str, float]:
@@ -134,14 +151,14 @@ def _fmt(mean: float, low: float, high: float, n: int) -> str:
     return f"{mean:.3g} [{low:.3g}, {high:.3g}] ({n})"
 
 
-def _metric_rows(settings: list[SettingResults], epochs: Sequence[int]) -> list[tuple[str, list[list[float]]]]:
-    """(metric name, per-setting values) for final scalars and per-epoch scalars at ``epochs``."""
+def _metric_rows(settings: list[SettingResults], epochs: Sequence[int]) -> list[tuple[str, list[dict[int, float]]]]:
+    """(metric name, per-setting ``{seed: value}``) for final scalars and per-epoch scalars at ``epochs``."""
     finals = sorted({k for s in settings for f in s.finals for k in f})
-    rows = [(k, [s.final_values(k) for s in settings]) for k in finals]
+    rows = [(k, [s.seed_values(k) for s in settings]) for k in finals]
     curve_keys = sorted({k for s in settings for c in s.curves for k, v in c.items()
                          if k not in SKIPPED and not k.startswith("time_") and v and isinstance(v[0], (int, float))})
     for epoch in epochs:
-        rows += [(f"{k} @ epoch {epoch}", [s.epoch_values(k, epoch) for s in settings]) for k in curve_keys]
+        rows += [(f"{k} @ epoch {epoch}", [s.seed_values(k, epoch) for s in settings]) for k in curve_keys]
     return [(name, values) for name, values in rows if any(v for v in values)]
 
 
@@ -173,20 +190,26 @@ def summarize_sweeps(directories: Sequence[str | os.PathLike], out: str | os.Pat
                      max_curves: int = 9, curves: Sequence[str] | None = None,
                      labels: Sequence[str] | None = None) -> Path:
     """One summary of several sweeps side by side (e.g. the same recipe on two layouts), written into ``out``;
-    each setting is labelled ``<label>: <setting>`` (labels default to the directories' names)."""
+    each setting is labelled ``<label>: <setting>`` (labels default to the directories' names). Sweeps given
+    the same label are pooled: a setting they share gets the seeds of both (which must differ)."""
     directories = [Path(d) for d in directories]
     if labels is not None and len(labels) != len(directories):
         raise SweepError(f"{len(labels)} labels for {len(directories)} sweep directories")
-    settings, missing, heading = [], [], []
+    by_label: dict[str, SettingResults] = {}
+    missing, heading = [], []
     for i, directory in enumerate(directories):
         spec, found, left = load_sweep(directory)
         prefix = "" if len(directories) == 1 else f"{labels[i] if labels else directory.name}: "
         for s in found:
             s.label = prefix + s.label
-        settings += found
+            if s.label in by_label:
+                by_label[s.label].pool(s)
+            else:
+                by_label[s.label] = s
         missing += [prefix + m for m in left]
         heading.append(f"`{directory}`: {spec.recipe}, seeds {list(spec.seeds)}, trailing flags "
                        f"`{' '.join(spec.extra) or '(none)'}`")
+    settings = list(by_label.values())
     if not any(s.seeds for s in settings):
         raise SweepError(f"no finished trial in {', '.join(map(str, directories))} yet")
     out = Path(out)
@@ -213,7 +236,8 @@ def _summary_lines(settings: list[SettingResults], epochs: Sequence[int], headin
         lines += [f"Not finished (left out): {', '.join(missing)}.", ""]
     lines += ["| metric | " + " | ".join(s.label for s in settings) + " |", "|---|" + "---|" * len(settings)]
     table = []
-    for name, values in rows:
+    for name, by_seed in rows:
+        values = [list(d.values()) for d in by_seed]
         cells = [bootstrap_ci(v) + (len([x for x in v if math.isfinite(x)]),) for v in values]
         lines.append(f"| {name} | " + " | ".join(_fmt(*c) for c in cells) + " |")
         table += [(s.label, name, c[3], c[0], c[1], c[2], ";".join(f"{x:.6g}" for x in v))
@@ -221,18 +245,46 @@ def _summary_lines(settings: list[SettingResults], epochs: Sequence[int], headin
     if len(settings) > 1:
         lines += ["", f"Difference from `{settings[0].label}` (mean difference [95 % CI]; ** = CI excludes 0):", "",
                   "| metric | " + " | ".join(s.label for s in settings[1:]) + " |", "|---|" + "---|" * (len(settings) - 1)]
-        for name, values in rows:
-            cells = []
-            for v in values[1:]:
-                d, lo, hi = bootstrap_difference(values[0], v)
-                mark = " **" if not math.isnan(d) and (lo > 0 or hi < 0) else ""
-                cells.append("—" if math.isnan(d) else f"{d:+.3g} [{lo:+.3g}, {hi:+.3g}]{mark}")
+        for name, by_seed in rows:
+            cells = [_fmt_difference(*bootstrap_difference(list(by_seed[0].values()), list(d.values())))
+                     for d in by_seed[1:]]
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        lines += _paired_lines(settings, rows)
     skill_lines = _per_skill_rows(settings, epochs)
     if skill_lines:
         lines += ["", "Per skill, mean over seeds (skill order as in the recipe's lists):", "",
                   "| metric | epoch | setting | n | per skill |", "|---|---|---|---|---|", *skill_lines]
     return lines, table
+
+
+def _fmt_difference(d: float, low: float, high: float, n: int | None = None) -> str:
+    if math.isnan(d):
+        return "—"
+    mark = " **" if low > 0 or high < 0 else ""
+    return f"{d:+.3g} [{low:+.3g}, {high:+.3g}]{f' ({n})' if n is not None else ''}{mark}"
+
+
+def _paired_lines(settings: list[SettingResults], rows: list[tuple[str, list[dict[int, float]]]]) -> list[str]:
+    """Differences from the first setting seed by seed, for the settings that share at least 2 seeds with it.
+
+    Runs of the same seed share their start (initialisation, first episodes), so per-seed differences have
+    less noise than the unpaired difference of means; the CI is the bootstrap over the shared seeds.
+    """
+    baseline = set(settings[0].seeds)
+    paired = [i for i, s in enumerate(settings) if i > 0 and len(baseline & set(s.seeds)) >= 2]
+    if not paired:
+        return []
+    lines = ["", f"Paired by seed, difference from `{settings[0].label}` (mean of the per-seed differences "
+             "[95 % CI] (shared seeds); ** = CI excludes 0):", "",
+             "| metric | " + " | ".join(settings[i].label for i in paired) + " |", "|---|" + "---|" * len(paired)]
+    for name, by_seed in rows:
+        cells = []
+        for i in paired:
+            diffs = [value - by_seed[0][seed] for seed, value in by_seed[i].items()
+                     if seed in by_seed[0] and math.isfinite(value) and math.isfinite(by_seed[0][seed])]
+            cells.append(_fmt_difference(*bootstrap_ci(diffs), len(diffs)) if len(diffs) >= 2 else "—")
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return lines
 
 
 #: The per-skill per-epoch list drawn in ``skills.png``, first present wins.
