@@ -452,8 +452,8 @@ def explore_smm(
     comes from a transform-free view of the same storage, so only the SAC minibatch pays for the reward; with
     separate policies each row runs through its own head only; denormal floats are flushed to zero while it
     trains (``flush_denormals``: otherwise the Adam moments of dead units decay into denormals and slow every
-    later update). ``compile_update=True`` (off by default: it needs a C++ compiler and compiles for a
-    few seconds at the first update) puts the joint loss, forward and backward, through ``torch.compile`` as
+    later update). ``compile_update=True`` (off by default: it needs a C++ compiler and compiles at the
+    first update, up to about 20 s with Inductor's cache cold) puts the joint loss, forward and backward, through ``torch.compile`` as
     one graph; same maths and the same random draws, about a quarter less time per epoch.
     ``benchmarks/smm_epoch.py`` prints the cost per cycle next to the code before these changes and a
     plain-torch floor of the same networks.
