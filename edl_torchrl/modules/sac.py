@@ -79,7 +79,9 @@ class SkillMixtureMLP(nn.Module):
         """All K heads on ``x`` ``[K, m, I]`` (or ``[1, m, I]``, broadcast) -> ``[K, m, O]``."""
         last = len(self.weights) - 1
         for i, (w, b) in enumerate(zip(self.weights, self.biases)):
-            x = torch.baddbmm(b, x.expand(self.num_skills, -1, -1) if i == 0 else x, w)
+            # bmm, then the bias: baddbmm first broadcasts the bias into its output (a slow strided copy),
+            # while the add fuses with the ReLU under torch.compile
+            x = torch.bmm(x.expand(self.num_skills, -1, -1) if i == 0 else x, w) + b
             if i < last:
                 x = mask_free_relu(x)
         return x
@@ -90,23 +92,21 @@ class SkillMixtureMLP(nn.Module):
         return (x * select).sum(0)
 
     def _gathered(self, observation: torch.Tensor, skill: torch.Tensor) -> torch.Tensor:
-        """Each row through its own head: sort by skill, pad each head's rows to the largest count."""
+        """Each row through its own head: rows scattered into per-head blocks padded to the largest count."""
         n, k = observation.shape[0], self.num_skills
         if n == 0:
             return observation.new_empty(0, self.weights[-1].shape[-1])
         skill_id = skill.argmax(-1)
-        counts = torch.nn.functional.one_hot(skill_id, k).sum(0)  # [K] (bincount's shape depends on the data)
+        one_hot = torch.nn.functional.one_hot(skill_id, k)  # [n, K]
+        counts = one_hot.sum(0)  # [K] (bincount's shape depends on the data)
         width = int(counts.max())  # one host read per call (free on the CPU)
         # always true (pigeonhole); under torch.compile they bound the data-dependent width for Inductor
         torch._check(width * k >= n)
         torch._check(width <= n)
-        order = torch.argsort(skill_id, stable=True)
-        sorted_ids = skill_id.index_select(0, order)
-        rank = torch.arange(n, device=observation.device) - (torch.cumsum(counts, 0) - counts).index_select(0, sorted_ids)
-        slot = sorted_ids * width + rank  # row of the padded [K * width] block
-        block = observation.new_zeros(k * width, observation.shape[-1]).index_copy_(0, slot, observation.index_select(0, order))
-        y = self._layers(block.view(k, width, -1)).reshape(k * width, -1).index_select(0, slot)
-        return y.new_empty(n, y.shape[-1]).index_copy_(0, order, y)
+        rank = (one_hot.cumsum(0) - 1).gather(1, skill_id.unsqueeze(1)).squeeze(1)  # order among its head's rows
+        slot = skill_id * width + rank  # row of the padded [K * width] block
+        block = observation.new_zeros(k * width, observation.shape[-1]).index_copy_(0, slot, observation)
+        return self._layers(block.view(k, width, -1)).reshape(k * width, -1).index_select(0, slot)
 
 
 class _SharedSkillMLP(nn.Module):

@@ -3,6 +3,7 @@ from edl_torchrl.objectives.mi import DiscriminatorLoss, SkillModelLoss
 from edl_torchrl.objectives.sibling_rivalry import SR_HIDDEN_SIZES, SiblingOutcome, SiblingRivalry, sibling_outcome
 from edl_torchrl.objectives.vqvae import VQVAELoss
 from edl_torchrl.objectives.smm import FusedSACLoss, VAELoss
+from edl_torchrl.objectives.soft_update import LeafSoftUpdate
 
 __all__ = [
     "DiscriminatorLoss",
@@ -14,4 +15,5 @@ __all__ = [
     "SR_HIDDEN_SIZES",
     "VAELoss",
     "FusedSACLoss",
+    "LeafSoftUpdate",
 ]

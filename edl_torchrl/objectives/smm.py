@@ -151,7 +151,7 @@ class FusedSACLoss(SACLoss):
         x = x.unsqueeze(0).expand(layers[0][0].shape[0], *x.shape)
         last = len(layers) - 1
         for i, (weight, bias) in enumerate(layers):
-            x = torch.baddbmm(bias.unsqueeze(1), x, weight.transpose(1, 2))
+            x = torch.bmm(x, weight.transpose(1, 2)) + bias.unsqueeze(1)  # see SkillMixtureMLP._layers
             if i < last:
                 x = mask_free_relu(x)
         return x.squeeze(-1)
