@@ -31,7 +31,7 @@ import time
 import torch
 from torch import nn
 
-from edl_torchrl.stages import SMMConfig, SMMLearner, explore_smm, make_smm_replay_buffers
+from edl_torchrl.stages import SMMConfig, SMMLearner, explore_smm, make_smm_replay_buffer
 
 
 def _ms(fn, repeats: int, chunks: int = 5) -> float:
@@ -65,17 +65,9 @@ def cycle_ms(config: SMMConfig, repeats: int) -> float:
     (with ``compile_update``, compile time excluded: the warm-up calls compile)."""
     torch.manual_seed(0)
     learner = SMMLearner(config, "cpu")
-    sac_replay, aux_replay = make_smm_replay_buffers(learner.reward, 5000, config.batch_size, config.reward_mode)
-    sac_replay.extend(_transitions(5000, config.num_skills))
-
-    def cycle():
-        if config.joint_update:
-            sac_batch = sac_replay.sample()
-            learner.joint_update(aux_replay.sample(), sac_batch)
-        else:
-            learner.aux_update(aux_replay.sample())
-            learner.sac_update(sac_replay.sample())
-    return _ms(cycle, repeats)
+    replay = make_smm_replay_buffer(5000)
+    replay.extend(_transitions(5000, config.num_skills))
+    return _ms(lambda: learner.update_from(replay), repeats)
 
 
 def floor_ms(config: SMMConfig, repeats: int, compiled: bool = False) -> float:

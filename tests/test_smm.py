@@ -13,7 +13,7 @@ from edl_torchrl.modules.sac import SkillMixtureMLP, make_mixture_actor, make_q_
 from edl_torchrl.modules.vae import VAEDensity
 from edl_torchrl.objectives.smm import FusedSACLoss, VAELoss
 from edl_torchrl.rewards.smm import SMMReward
-from edl_torchrl.stages import SMMArtifact, SMMConfig, SMMLearner, explore_random, explore_smm, make_smm_replay_buffers
+from edl_torchrl.stages import SMMArtifact, SMMConfig, SMMLearner, explore_random, explore_smm, make_smm_replay_buffer
 
 K = 4
 
@@ -183,6 +183,40 @@ def test_fused_sac_loss_rejects_unsupported_networks():
 
 
 # ------------------------------------------------------------------------------------------ VAE / reward
+@pytest.mark.parametrize("value_network", [False, True])
+def test_leaf_soft_update_equals_torchrls_soft_update(value_network):
+    from torchrl.objectives import SoftUpdate
+
+    from edl_torchrl.objectives import LeafSoftUpdate
+
+    extra = dict(value_network=True, sac_loss="torchrl") if value_network else {}
+    learner = SMMLearner(SMMConfig(hidden=(16,), **extra), "cpu")
+    loss = learner.sac_loss
+    assert isinstance(learner.target_updater, LeafSoftUpdate)
+    networks = learner.target_updater.networks
+    reference = SoftUpdate(copy.deepcopy(loss), tau=0.1)
+    leaf = LeafSoftUpdate(loss, networks, tau=0.1)
+    initial = {name: getattr(loss, f"target_{name}_params").flatten_keys().clone() for name in networks}
+    for step in range(3):
+        for module in (loss, reference.loss_module):
+            with torch.no_grad():
+                for name in networks:
+                    for i, p in enumerate(getattr(module, f"{name}_params").values(True, True)):
+                        p.add_(0.1 * (step + 1) * (i + 1))  # the same "training step" on both copies
+        leaf.step()
+        reference.step()
+    moved = 0
+    for name in networks:
+        ours = getattr(loss, f"target_{name}_params").flatten_keys()
+        theirs = getattr(reference.loss_module, f"target_{name}_params").flatten_keys()
+        for key in ours.keys():
+            torch.testing.assert_close(ours[key], theirs[key], msg=f"{name}.{key}")
+            moved += not torch.equal(ours[key], initial[name][key])
+    assert moved == sum(len(initial[name].keys()) for name in networks)  # every target tensor moved
+    with pytest.raises(ValueError, match="no parameters and targets named"):
+        LeafSoftUpdate(loss, ["critic"], tau=0.1)
+
+
 def test_vae_loss_formula():
     torch.manual_seed(0)
     vae = VAEDensity(2 + K, code_size=8, hidden=(16,))
@@ -223,51 +257,46 @@ def test_smm_reward_formula():
     torch.testing.assert_close(reward(batch), expected.unsqueeze(-1))
 
 
-def test_recomputed_rewards_track_model_updates_and_frozen_ones_do_not():
-    batch = _transitions(64)
-    logits = _FixedLogits(torch.zeros(K))
-    reward = SMMReward(logits, _FixedNovelty(2 + K, 4, (4,)), K, nu_density=0.0)
-    for mode in ("recompute", "frozen"):
-        sac_replay, aux_replay = make_smm_replay_buffers(reward, 64, batch_size=64, reward_mode=mode)
-        stored = batch.clone()
-        sac_replay.extend(stored)
-        assert len(aux_replay) == 64  # one storage
-        # the aux view never computes rewards: it returns what the storage holds
-        aux = aux_replay.sample()
-        torch.testing.assert_close(aux["next", "reward"], batch["next", "reward"][aux["index"]])
-        with torch.no_grad():
-            logits.logits.zero_()
-        before = sac_replay.sample()
-        with torch.no_grad():
-            logits.logits.copy_(torch.tensor([5.0, 0.0, 0.0, 0.0]))  # "a model update"
-        after = sac_replay.sample()
-        if mode == "recompute":
-            torch.testing.assert_close(before["next", "reward"], torch.zeros(64, 1))  # uniform q_D: 0
-            expected = torch.log_softmax(logits.logits, -1)[after["skill_id"]] + math.log(K)
-            torch.testing.assert_close(after["next", "reward"], expected.detach().unsqueeze(-1))
-            # the storage keeps the collected rewards
-            torch.testing.assert_close(sac_replay.storage[:64]["next", "reward"], batch["next", "reward"])
-        else:
-            for sample in (before, after):  # the rewards stored at collection, whatever the model does
-                torch.testing.assert_close(sample["next", "reward"], batch["next", "reward"][sample["index"]])
-
-
-def test_stage_rewards_follow_the_aux_updates():
-    """In the stage's own wiring, an aux update changes the rewards the next SAC sample sees."""
-
+@pytest.mark.parametrize("reward_mode", ["recompute", "frozen"])
+def test_sac_batches_get_the_current_models_rewards_unless_frozen(reward_mode):
+    """"recompute": the SAC loss sees the SMM reward of the models as they are at that update, and the caller's
+    batch (and the replay storage) keep the collected rewards; "frozen": the stored rewards."""
     torch.manual_seed(0)
-    learner = SMMLearner(SMMConfig(hidden=(32, 32), nu_density=0.0, joint_update=False), "cpu")  # deterministic reward
-    sac_replay, aux_replay = make_smm_replay_buffers(learner.reward, 256, batch_size=256)
-    sac_replay.extend(_transitions(256))
-    with torch.no_grad():
-        log_q_before = learner.reward.terms(sac_replay.storage[:256])["discriminator"]
-    for _ in range(20):
-        learner.aux_update(aux_replay.sample())
-    sample = sac_replay.sample()
-    with torch.no_grad():
-        log_q_after = learner.reward.terms(sample)["discriminator"]
-    assert (log_q_after - log_q_before[sample["index"]]).abs().mean() > 1e-3
-    torch.testing.assert_close(sample["next", "reward"].squeeze(-1), log_q_after)  # the updated model's reward
+    learner = SMMLearner(SMMConfig(hidden=(32, 32), nu_density=0.0, reward_mode=reward_mode, joint_update=False), "cpu")
+    replay = make_smm_replay_buffer(256)
+    stored = _transitions(256)
+    replay.extend(stored.clone())
+    batch = replay.sample(256)
+    collected = batch["next", "reward"].clone()
+    torch.testing.assert_close(collected, stored["next", "reward"][batch["index"]])  # the buffer computes nothing
+    rewards = []
+    for _ in range(2):
+        _, stats = learner.joint_loss(batch, batch)
+        with torch.no_grad():
+            current = learner.reward(batch).mean()
+        rewards.append(stats["reward"])
+        if reward_mode == "recompute":
+            torch.testing.assert_close(stats["reward"], current)
+        else:
+            torch.testing.assert_close(stats["reward"], collected.mean())
+        for _ in range(20):  # the discriminator moves, so do the recomputed rewards
+            learner.aux_update(replay.sample(128))
+    assert (abs(float(rewards[1] - rewards[0])) > 1e-3) == (reward_mode == "recompute")
+    torch.testing.assert_close(batch["next", "reward"], collected)  # the caller's batch is left as it was
+    torch.testing.assert_close(replay.storage[:256]["next", "reward"], stored["next", "reward"])
+
+
+def test_joint_update_draws_both_minibatches_at_once():
+    """update_from: one replay draw of 2 x batch_size rows, split into the aux and the SAC minibatch."""
+    learner = SMMLearner(SMMConfig(hidden=(32, 32), batch_size=16), "cpu")
+    replay = make_smm_replay_buffer(256)
+    replay.extend(_transitions(256))
+    seen = []
+    learner.joint_update = lambda aux, sac: seen.append((aux.batch_size, sac.batch_size))
+    original_sample = replay.sample
+    replay.sample = lambda n: seen.append(n) or original_sample(n)
+    learner.update_from(replay)
+    assert seen == [32, (torch.Size([16]), torch.Size([16]))]
 
 
 def test_value_network_option_trains_a_v_network_sac_v1():
@@ -277,13 +306,13 @@ def test_value_network_option_trains_a_v_network_sac_v1():
         SMMConfig(value_network=True)
     torch.manual_seed(0)
     learner = SMMLearner(SMMConfig(hidden=(32, 32), value_network=True, sac_loss="torchrl", joint_update=False), "cpu")
-    sac_replay, _ = make_smm_replay_buffers(learner.reward, 256, batch_size=128)
+    sac_replay = make_smm_replay_buffer(256)
     sac_replay.extend(_transitions(256))
     value_params = dict(learner.sac_loss.value_network_params.flatten_keys().items())
     before = {k: v.detach().clone() for k, v in value_params.items()}
-    out = learner.sac_loss(sac_replay.sample())
+    out = learner.sac_loss(sac_replay.sample(128))
     assert "loss_value" in out.keys() and out["loss_value"] > 0
-    learner.sac_update(sac_replay.sample())
+    learner.sac_update(sac_replay.sample(128))
     assert any(not torch.equal(before[k], v) for k, v in value_params.items())  # V moved with the update
     target = dict(learner.sac_loss.target_value_network_params.flatten_keys().items())
     assert set(target) == set(value_params)
@@ -311,20 +340,24 @@ def test_joint_update_equals_the_aux_and_sac_steps_in_turn(value_network):
 
 @pytest.mark.parametrize("separate", [True, False])
 def test_compiled_joint_update_equals_eager(separate, cpu_compile):
-    """compile_update: the same parameters after several updates as eager (same noise), from one graph."""
-    config = SMMConfig(hidden=(32, 32), separate_policies=separate)
-    torch.manual_seed(0)
-    eager = SMMLearner(config, "cpu")
-    torch.manual_seed(0)
-    compiled = SMMLearner(dataclasses.replace(config, compile_update=True), "cpu")
-    for step in range(3):  # batches with different per-skill counts: the routing's width changes
-        aux_batch, sac_batch = _transitions(64, seed=2 * step + 1), _transitions(64, seed=2 * step + 2)
-        for learner in (eager, compiled):
-            torch.manual_seed(5 + step)
-            learner.joint_update(aux_batch.clone(), sac_batch.clone())
-    for (name, a), b in zip(compiled.state_dict().items(), eager.state_dict().values()):
-        torch.testing.assert_close(a, b, msg=name, rtol=1e-4, atol=1e-5)
-    assert compiled.pop_stats()["loss_qvalue"] == pytest.approx(eager.pop_stats()["loss_qvalue"], rel=1e-4)
+    """compile_update: the same parameters after several updates as eager (same noise), from one graph; a
+    second learner of other settings (the tree maze's alpha and reward weights) gets its own graph."""
+    for maze in ("square", "tree"):
+        config = SMMConfig.for_maze(maze, hidden=(32, 32), separate_policies=separate)
+        torch.manual_seed(0)
+        eager = SMMLearner(config, "cpu")
+        torch.manual_seed(0)
+        compiled = SMMLearner(dataclasses.replace(config, compile_update=True), "cpu")
+        for step in range(3):  # batches with different per-skill counts: the routing's width changes
+            aux_batch, sac_batch = _transitions(64, seed=2 * step + 1), _transitions(64, seed=2 * step + 2)
+            for learner in (eager, compiled):
+                torch.manual_seed(5 + step)
+                learner.joint_update(aux_batch.clone(), sac_batch.clone())
+        for (name, a), b in zip(compiled.state_dict().items(), eager.state_dict().values()):
+            torch.testing.assert_close(a, b, msg=f"{maze}: {name}", rtol=1e-4, atol=1e-5)
+        compiled_stats, eager_stats = compiled.pop_stats(), eager.pop_stats()
+        for name in ("loss_qvalue", "reward", "loss_vae"):
+            assert compiled_stats[name] == pytest.approx(eager_stats[name], rel=1e-4), (maze, name)
 
 
 def test_compiled_joint_loss_is_one_graph(cpu_compile):
@@ -339,10 +372,11 @@ def test_compiled_joint_loss_is_one_graph(cpu_compile):
     assert (explanation.graph_count, explanation.graph_break_count) == (1, 0), explanation.break_reasons
     compiled = compile_joint_loss(learner.joint_loss)
     torch.manual_seed(0)
-    value = compiled(_transitions(64, seed=1), _transitions(64, seed=2))
+    loss, stats = compiled(_transitions(64, seed=1), _transitions(64, seed=2))
     torch.manual_seed(0)
-    torch.testing.assert_close(value, learner.joint_loss(_transitions(64, seed=1), _transitions(64, seed=2)),
-                               rtol=1e-5, atol=1e-5)
+    eager_loss, eager_stats = learner.joint_loss(_transitions(64, seed=1), _transitions(64, seed=2))
+    torch.testing.assert_close(loss, eager_loss, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(stats, eager_stats, rtol=1e-5, atol=1e-5)
 
 
 # ------------------------------------------------------------------------------------------ config / artifact
@@ -378,16 +412,14 @@ def test_same_seed_same_run(reward_mode, compile_update, request):
 
 @pytest.mark.parametrize("flush", [True, False])
 def test_updates_run_with_denormals_flushed_unless_disabled(monkeypatch, flush):
-    from edl_torchrl.stages.smm import SMMRun
-
     if not torch.set_flush_denormal(False):
         pytest.skip("this CPU cannot flush denormals")
-    seen, update = [], SMMRun._update
+    seen, update = [], SMMLearner.update_from
 
-    def recording_update(self):
+    def recording_update(self, replay):
         seen.append(bool(torch.tensor([1e-40]) * 1.0 == 0))
-        update(self)
-    monkeypatch.setattr(SMMRun, "_update", recording_update)
+        update(self, replay)
+    monkeypatch.setattr(SMMLearner, "update_from", recording_update)
     config = SMMConfig(epochs=1, steps_per_epoch=100, warmup_steps=50, hidden=(16,), flush_denormals=flush)
     explore_smm("square", config, seed=0, progress=False)
     assert seen and all(f == flush for f in seen)

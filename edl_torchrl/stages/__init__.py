@@ -2,7 +2,7 @@
 from edl_torchrl.stages.discovery import DiscoverArtifact, DiscoverConfig, FixedCentroids, as_states, discover
 from edl_torchrl.stages.exploration import (box_prior, check_memmap, explore_oracle, explore_random, load_states,
                                            save_states)
-from edl_torchrl.stages.smm import SMMArtifact, SMMConfig, SMMLearner, explore_smm, make_smm_replay_buffers
+from edl_torchrl.stages.smm import SMMArtifact, SMMConfig, SMMLearner, explore_smm, make_smm_replay_buffer
 from edl_torchrl.stages.learn_components import (
     AdvantageEstimator,
     EpochRecorder,
@@ -47,7 +47,7 @@ __all__ = [
     "explore_random",
     "explore_smm",
     "load_states",
-    "make_smm_replay_buffers",
+    "make_smm_replay_buffer",
     "save_states",
     "check_memmap",
     "box_prior",

@@ -6,7 +6,7 @@ alongside). Its replay buffer's next states, saved every few epochs, are the Dis
 
 :func:`explore_smm` runs it; the parts: :class:`SMMConfig` (the original's settings), the update side
 ``SMMLearner`` (models, losses, optimisers, one aux and one SAC update), the replay buffers
-(:func:`make_smm_replay_buffers`), and ``SMMRun`` (collection loop, epoch bookkeeping, resume).
+(:func:`make_smm_replay_buffer`), and ``SMMRun`` (collection loop, epoch bookkeeping, resume).
 """
 from __future__ import annotations
 
@@ -26,7 +26,7 @@ from edl_torchrl.stages.exploration import load_states, save_states
 from edl_torchrl.utils.checkpoint import CHECKPOINT_FILE
 
 __all__ = ["SMMArtifact", "SMMConfig", "SMMLearner", "SMM_STORED_KEYS", "compile_joint_loss", "explore_smm",
-           "make_smm_replay_buffers"]
+           "make_smm_replay_buffer"]
 
 
 _REWARD_MODES = ("recompute", "frozen")
@@ -241,11 +241,13 @@ class SMMLearner(torch.nn.Module):
 
     def __init__(self, config: SMMConfig, device) -> None:
         super().__init__()
-        from torchrl.objectives import SACLoss, SoftUpdate
+        from torchrl.objectives import SACLoss
 
         from edl_torchrl.objectives.mi import DiscriminatorLoss
         from edl_torchrl.objectives.smm import FusedSACLoss, VAELoss
+        from edl_torchrl.objectives.soft_update import LeafSoftUpdate
         from edl_torchrl.rewards.smm import SMMReward
+        from edl_torchrl.transforms import IntrinsicReward
 
         self.config = config
         modules = _build_smm_modules(config, device)
@@ -256,6 +258,8 @@ class SMMLearner(torch.nn.Module):
         self.discriminator, self.density = modules["discriminator"], modules["density"]
         self.reward = SMMReward(self.discriminator, self.density, config.num_skills,
                                 nu_discriminator=config.nu_discriminator, nu_density=config.nu_density)
+        # writes the SMM reward into ("next", "reward"): on each SAC batch ("recompute") or at collection ("frozen")
+        self.reward_transform = IntrinsicReward(self.reward, extrinsic_key=None)
         # TorchRL's SAC v2 (twin Q, no V network), fixed temperature. See explore_smm's docstring for how it
         # differs from the reference's V-network SAC.
         loss_class, extra = (FusedSACLoss, {"actor_q": config.actor_q}) if config.sac_loss == "fused" else (SACLoss, {})
@@ -265,7 +269,8 @@ class SMMLearner(torch.nn.Module):
                                 fixed_alpha=True, loss_function=config.qvalue_loss, delay_qvalue=True, **extra)
         self.sac_loss.make_value_estimator(gamma=config.gamma)
         _ = self.sac_loss.target_entropy  # registers its lazily created buffer, so state_dicts always match
-        self.target_updater = SoftUpdate(self.sac_loss, tau=config.tau)
+        targets = ("value_network", "qvalue_network") if config.value_network else ("qvalue_network",)
+        self.target_updater = LeafSoftUpdate(self.sac_loss, targets, tau=config.tau)
         self.discriminator_loss = DiscriminatorLoss(self.discriminator, coeff=config.discriminator_coeff)
         self.vae_loss = VAELoss(self.density, beta=config.vae_beta, coeff=config.density_coeff)
         sac_params = [p for p in self.sac_loss.parameters() if p.requires_grad]
@@ -283,14 +288,34 @@ class SMMLearner(torch.nn.Module):
         if config.compile_update:
             self.joint_loss = compile_joint_loss(self.joint_loss)
 
+    def update_from(self, replay) -> None:
+        """One cycle's updates on minibatches of ``config.batch_size`` drawn from ``replay`` (a TorchRL buffer).
+
+        ``joint_update``: one draw of two minibatches' worth, split into the aux and the SAC minibatch, then
+        :meth:`joint_update`. Otherwise the reference's order: an aux minibatch and :meth:`aux_update`, then a
+        SAC minibatch and :meth:`sac_update` (whose recomputed rewards see the updated models).
+        """
+        size = self.config.batch_size
+        if self.config.joint_update:
+            aux_batch, sac_batch = replay.sample(2 * size).split(size)
+            self.joint_update(aux_batch, sac_batch)
+        else:
+            self.aux_update(replay.sample(size))
+            self.sac_update(replay.sample(size))
+
     def aux_update(self, batch: TensorDict) -> None:
         """One aux step: discriminator cross-entropy + beta-VAE loss (``joint_update=False``)."""
-        self._step(self._aux_loss(batch), self.optimizers["aux_optim"])
+        loss, stats = self._aux_loss(batch)
+        self._step(loss, self.optimizers["aux_optim"])
+        self._accumulate(stats)
 
     def sac_update(self, batch: TensorDict) -> None:
-        """One SAC step (actor + twin critics [+ V]) and the soft target update (``joint_update=False``)."""
-        self._step(self._sac_loss(batch), self.optimizers["sac_optim"])
+        """One SAC step (actor + twin critics [+ V]) and the soft target update (``joint_update=False``);
+        with ``reward_mode="recompute"`` the batch's rewards are those of the reward models as they are now."""
+        loss, stats = self._sac_loss(batch)
+        self._step(loss, self.optimizers["sac_optim"])
         self.target_updater.step()
+        self._accumulate(stats)
         self._count += 1
 
     def joint_update(self, aux_batch: TensorDict, sac_batch: TensorDict) -> None:
@@ -298,19 +323,25 @@ class SMMLearner(torch.nn.Module):
 
         Their parameters are disjoint and Adam acts per parameter, so this equals ``aux_update`` then
         ``sac_update`` whenever the SAC batch's rewards do not depend on the aux step: frozen rewards, or
-        recomputed ones sampled before it (rewards of the models as they were at the start of the cycle).
+        recomputed ones (computed inside :meth:`joint_loss`, before the step: the rewards of the models as
+        they were at the start of the cycle).
         """
-        self._step(self.joint_loss(aux_batch, sac_batch), self.optimizers["optim"])
+        loss, stats = self.joint_loss(aux_batch, sac_batch)
+        self._step(loss, self.optimizers["optim"])
         self.target_updater.step()
+        self._accumulate(stats)
         self._count += 1
 
-    def joint_loss(self, aux_batch: TensorDict, sac_batch: TensorDict) -> torch.Tensor:
-        """The scalar ``joint_update`` differentiates: aux loss (discriminator + VAE) plus SAC loss.
+    def joint_loss(self, aux_batch: TensorDict, sac_batch: TensorDict) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """``(loss, stats)``: the scalar ``joint_update`` differentiates (aux loss, discriminator + VAE, plus
+        the SAC loss on ``sac_batch`` with its SMM reward) and the detached statistics of both.
 
-        A separate method so it can be replaced, e.g. by ``torch.compile(learner.joint_loss)`` (timed by
-        ``benchmarks/smm_epoch.py --compiled-update``).
+        A pure function of its inputs and the learner's modules (nothing is written to the learner or the
+        batches), so it can be replaced by a compiled version (``compile_update``, :func:`compile_joint_loss`).
         """
-        return self._aux_loss(aux_batch) + self._sac_loss(sac_batch)
+        aux_loss, aux_stats = self._aux_loss(aux_batch)
+        sac_loss, sac_stats = self._sac_loss(sac_batch)
+        return aux_loss + sac_loss, {**aux_stats, **sac_stats}
 
     @staticmethod
     def _step(loss: torch.Tensor, optimizer) -> None:
@@ -318,26 +349,26 @@ class SMMLearner(torch.nn.Module):
         loss.backward()
         optimizer.step()
 
-    def _aux_loss(self, batch: TensorDict) -> torch.Tensor:
+    def _aux_loss(self, batch: TensorDict) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         disc, vae = self.discriminator_loss(batch), self.vae_loss(batch)
-        self._accumulate(loss_discriminator=disc["loss_discriminator"], discriminator_accuracy=disc["accuracy"],
-                         loss_vae=vae["loss_vae"], vae_reconstruction=vae["reconstruction"], vae_kl=vae["kl"])
-        return disc["loss_discriminator"] + vae["loss_vae"]
+        stats = dict(loss_discriminator=disc["loss_discriminator"], discriminator_accuracy=disc["accuracy"],
+                     loss_vae=vae["loss_vae"], vae_reconstruction=vae["reconstruction"], vae_kl=vae["kl"])
+        return disc["loss_discriminator"] + vae["loss_vae"], _detached(stats)
 
-    def _sac_loss(self, batch: TensorDict) -> torch.Tensor:
+    def _sac_loss(self, batch: TensorDict) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        if self.config.reward_mode == "recompute":  # on a shallow copy: the caller's batch is left as it was
+            batch = self.reward_transform(batch.copy())
         out = self.sac_loss(batch)
         loss = out["loss_actor"] + out["loss_qvalue"]
-        extra = {}
+        stats = dict(loss_actor=out["loss_actor"], loss_qvalue=out["loss_qvalue"], entropy=out["entropy"],
+                     reward=batch.get(("next", "reward")).mean())
         if "loss_value" in out.keys():  # SAC v1 (value_network=True): the reference sums all three
             loss = loss + out["loss_value"]
-            extra["loss_value"] = out["loss_value"]
-        self._accumulate(loss_actor=out["loss_actor"], loss_qvalue=out["loss_qvalue"], entropy=out["entropy"],
-                         reward=batch.get(("next", "reward")).mean(), **extra)
-        return loss
+            stats["loss_value"] = out["loss_value"]
+        return loss, _detached(stats)
 
-    def _accumulate(self, **values: torch.Tensor) -> None:
-        for name, value in values.items():
-            value = value.detach()
+    def _accumulate(self, stats: dict[str, torch.Tensor]) -> None:
+        for name, value in stats.items():
             self._stats[name] = self._stats[name] + value if name in self._stats else value
 
     def pop_stats(self) -> dict[str, float]:
@@ -349,18 +380,40 @@ class SMMLearner(torch.nn.Module):
         return stats
 
 
+def _detached(values: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    return {name: value.detach() for name, value in values.items()}
+
+
+#: Dynamo guard kinds ``compile_joint_loss`` does not check at each call: that no attribute of the learner's
+#: modules is shadowed in an instance dict, that they have no hooks, that a name resolves, and which function,
+#: class or module a global name is bound to. They can only fail if the modules or the library are changed
+#: after the first update (a hook registered, a method or a global monkeypatched), which the learner never
+#: does; tensor, constant, type and global-state guards are all kept, so learners of other settings,
+#: other dtypes, devices or shapes still get their own graphs.
+_UNCHECKED_GUARDS = frozenset({"NOT_PRESENT_IN_GENERIC_DICT", "EMPTY_NN_MODULE_HOOKS_DICT", "HASATTR",
+                               "MODULE_MATCH", "BUILTIN_MATCH", "CLOSURE_MATCH", "CLASS_MATCH"})
+
+
+def _checked_guards(guard_entries) -> list[bool]:
+    return [entry.guard_type not in _UNCHECKED_GUARDS for entry in guard_entries]
+
+
 def compile_joint_loss(joint_loss):
     """``joint_loss`` through ``torch.compile`` as one graph (forward and backward), for ``compile_update``.
 
     * ``fallback_random``: the VAE's and the policy's noise come from aten's generators, so the compiled
       loss draws the same numbers as eager (Inductor's own CPU ``randn`` was most of the graph's time);
+    * ``cpp_wrapper``: the graph's host code (allocations, the matmul calls) is generated C++, not Python;
+    * ``guard_filter_fn``: of the ~3000 guards dynamo checks before each call (most on the module tree's
+      structure), the kinds in ``_UNCHECKED_GUARDS`` are skipped;
     * dynamo's ``capture_scalar_outputs``: the per-skill routing of the separate policies reads its block
       width from the batch (``int(counts.max())``); captured as a data-dependent size, the whole loss stays
       one graph (otherwise it splits into several and runs slower than eager). The option is torch's
       private dynamo config, set only while the loss runs; without it (a torch that lacks it) the loss
       still compiles, in several graphs.
     """
-    compiled = torch.compile(joint_loss, options={"fallback_random": True})
+    compiled = torch.compile(joint_loss, options={"fallback_random": True, "cpp_wrapper": True,
+                                                  "guard_filter_fn": _checked_guards})
     config = getattr(torch._dynamo, "config", None)
     if config is None or not hasattr(config, "capture_scalar_outputs"):
         return compiled
@@ -371,29 +424,15 @@ def compile_joint_loss(joint_loss):
     return run
 
 
-def make_smm_replay_buffers(reward, capacity: int, batch_size: int = 128, reward_mode: str = "recompute",
-                            device: torch.device | str = "cpu"):
-    """The SMM replay buffers: ``(sac_replay, aux_replay)``, two TorchRL buffers over one ``LazyTensorStorage``.
-
-    ``sac_replay`` samples SAC minibatches; with ``reward_mode="recompute"`` its ``IntrinsicReward(reward)``
-    transform writes ``("next", "reward")`` on every sample with the reward models as they are at that
-    moment (the storage is never modified). With ``"frozen"`` it returns the stored rewards, which the
-    caller computes once at collection (the reference, §11.9). ``aux_replay`` samples the discriminator /
-    VAE minibatches from the same storage without computing rewards. Sampling is uniform with replacement
-    (the reference draws each minibatch without replacement; indistinguishable at these buffer sizes).
+def make_smm_replay_buffer(capacity: int, device: torch.device | str = "cpu"):
+    """The SMM replay buffer: a TorchRL ``TensorDictReplayBuffer`` over a ``LazyTensorStorage`` of ``capacity``
+    transitions, sampled uniformly with replacement (the reference draws each minibatch without replacement;
+    indistinguishable at these buffer sizes). It stores rewards as collected and computes none: the learner
+    writes the SMM reward into each SAC batch (``reward_mode="recompute"``, see :meth:`SMMLearner.update_from`).
     """
     from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
 
-    from edl_torchrl.transforms import IntrinsicReward
-
-    if reward_mode not in _REWARD_MODES:
-        raise ValueError(f"reward_mode must be one of {_REWARD_MODES}, got {reward_mode!r}")
-    storage = LazyTensorStorage(capacity, device=device)
-    transform = IntrinsicReward(reward, extrinsic_key=None) if reward_mode == "recompute" else None
-    sac_replay = TensorDictReplayBuffer(storage=storage, sampler=RandomSampler(), batch_size=batch_size,
-                                        transform=transform)
-    aux_replay = TensorDictReplayBuffer(storage=storage, sampler=RandomSampler(), batch_size=batch_size)
-    return sac_replay, aux_replay
+    return TensorDictReplayBuffer(storage=LazyTensorStorage(capacity, device=device), sampler=RandomSampler())
 
 
 def _make_smm_env(maze, config: SMMConfig, device, seed: int):
@@ -428,10 +467,10 @@ def explore_smm(
     Each cycle steps ``num_envs`` envs once (skills drawn per episode by ``SkillPrior``), appends the
     transitions to a TorchRL replay buffer, and — once it holds ``warmup_steps`` transitions — runs
     ``num_envs * updates_per_step`` times: one aux update (discriminator CE + VAE loss) on a fresh minibatch
-    and one ``SACLoss`` update on another, then a soft target update. The SMM reward
-    ``nu_D [log q_D(z|s') + log K] + nu_rho novelty(s', z)`` is recomputed on every sample with the current
-    models by an ``IntrinsicReward`` replay-buffer transform (``reward_mode="recompute"``), or stored once at
-    collection (``"frozen"``, the reference's behaviour, §11.9).
+    and one ``SACLoss`` update on another, then a soft target update (:meth:`SMMLearner.update_from`). The SMM
+    reward ``nu_D [log q_D(z|s') + log K] + nu_rho novelty(s', z)`` is written into every SAC minibatch with
+    the current models by the learner's ``IntrinsicReward`` transform (``reward_mode="recompute"``), or once
+    at collection (``"frozen"``, the reference's behaviour, §11.9).
 
     Differences from the reference's SAC (§6), by choice of TorchRL's ``SACLoss`` (v2):
       * no V network: the Q target is ``r + gamma * (min_i Q_targ_i(s', a') - alpha log pi(a'|s'))``
@@ -448,9 +487,8 @@ def explore_smm(
 
     Speed (one CPU thread): the updates dominate, hence ``num_envs=10`` (one Collector call per 10 env
     steps). ``sac_loss="fused"`` (:class:`~edl_torchrl.objectives.FusedSACLoss`, tested equal to ``SACLoss``)
-    removes the vmap / TensorDict overhead of ``SACLoss``; Adam uses PyTorch's fused kernel; the aux minibatch
-    comes from a transform-free view of the same storage, so only the SAC minibatch pays for the reward; with
-    separate policies each row runs through its own head only; denormal floats are flushed to zero while it
+    removes the vmap / TensorDict overhead of ``SACLoss``; Adam uses PyTorch's fused kernel; both minibatches
+    of a joint update come from one replay draw, and only the SAC one gets a reward; with separate policies each row runs through its own head only; denormal floats are flushed to zero while it
     trains (``flush_denormals``: otherwise the Adam moments of dead units decay into denormals and slow every
     later update). ``compile_update=True`` (off by default: it needs a C++ compiler and compiles at the
     first update, up to about 20 s with Inductor's cache cold) puts the joint loss, forward and backward, through ``torch.compile`` as
@@ -491,15 +529,12 @@ class SMMRun:
     """One SMM run: the learner, the replay buffers, the artifact being built, and the resume state."""
 
     def __init__(self, maze, config: SMMConfig, run_dir, device: torch.device, seed: int, resume: bool) -> None:
-        from edl_torchrl.transforms import IntrinsicReward
         from edl_torchrl.utils import RunDir, load_checkpoint
 
         self.maze, self.config, self.device, self.seed = maze, config, device, seed
         self.run = RunDir(run_dir) if run_dir is not None else None
         self.learner = SMMLearner(config, device)
-        self.reward_transform = IntrinsicReward(self.learner.reward, extrinsic_key=None)
-        self.replay, self.aux_replay = make_smm_replay_buffers(self.learner.reward, config.total_steps,
-                                                               config.batch_size, config.reward_mode, device)
+        self.replay = make_smm_replay_buffer(config.total_steps, device)
         self.artifact = SMMArtifact(config=config, run_dir=self.run.path if self.run is not None else None)
         self.artifact.actor = self.learner.actor
         self.artifact.discriminator, self.artifact.density = self.learner.discriminator, self.learner.density
@@ -543,13 +578,13 @@ class SMMRun:
                 batch = next(iterator).reshape(-1).select(*SMM_STORED_KEYS, strict=False)
                 if config.reward_mode == "frozen":
                     with torch.no_grad():
-                        self.reward_transform(batch)
+                        self.learner.reward_transform(batch)
                 self.replay.extend(batch)
             env_steps += batch.numel()
             if len(self.replay) >= config.warmup_steps:
                 for _ in range(config.num_envs * config.updates_per_step):
                     with timer("update"):
-                        self._update()
+                        self.learner.update_from(self.replay)
             bar.update(batch.numel())
             if env_steps % config.steps_per_epoch == 0:
                 epoch += 1
@@ -559,14 +594,6 @@ class SMMRun:
                 epoch_start = time.perf_counter()
         collector.shutdown()
         bar.close()
-
-    def _update(self) -> None:
-        if self.config.joint_update:  # the SAC batch first: its recomputed rewards precede the aux step
-            sac_batch = self.replay.sample()
-            self.learner.joint_update(self.aux_replay.sample(), sac_batch)
-        else:  # the reference's order: aux step, then a SAC batch rewarded by the updated models
-            self.learner.aux_update(self.aux_replay.sample())
-            self.learner.sac_update(self.replay.sample())
 
     def end_epoch(self, epoch: int, env_steps: int, seconds: float, timer, logger) -> dict[str, float]:
         """Metrics of the buffer, state snapshots every ``save_states_every`` epochs, metrics.json, checkpoint."""
