@@ -122,14 +122,16 @@ def test_trials_of_several_sweeps_are_named_by_their_sweep_directory(tmp_path):
     assert _trial_label(plans[:1], plans[0][1], trial) == "seed=0"
 
 
-def _fake_sweep(directory, seeds, coverage_by_seed):
-    """A finished sweep directory written by hand: per seed, a 2-epoch ``cell_coverage`` curve."""
-    spec = SweepSpec("smm", seeds=tuple(seeds), extra=("--epochs", "2"))
+def _fake_sweep(directory, seeds, coverage_by_seed, mazes=None):
+    """A finished sweep directory written by hand: per seed (and maze, if a ``--maze`` grid is given, the
+    curves keyed by ``(maze, seed)``), a 2-epoch ``cell_coverage`` curve."""
+    grid = (("--maze", tuple(mazes)),) if mazes else ()
+    spec = SweepSpec("smm", seeds=tuple(seeds), grid=grid, extra=("--epochs", "2"))
     directory.mkdir(parents=True)
     (directory / "sweep.json").write_text(json.dumps(spec.to_json()))
     for trial in plan_trials(spec, directory):
         trial.run_dir.mkdir(parents=True)
-        curve = coverage_by_seed[trial.seed]
+        curve = coverage_by_seed[(trial.setting[0][1], trial.seed) if mazes else trial.seed]
         (trial.run_dir / "metrics.json").write_text(json.dumps({"per_epoch": {"cell_coverage": curve}}))
         (trial.run_dir / DONE_FILE).write_text("{}")
 
@@ -152,3 +154,19 @@ def test_summaries_pool_sweeps_by_label_and_pair_seeds(tmp_path):
     assert "| cell_coverage @ epoch 2 | +0.015 [+0.01, +0.02] (4) ** |" in paired
     with pytest.raises(SweepError, match=r"seed\(s\) \[0, 1\] are in two of the sweeps"):
         summarize_sweeps([tmp_path / "eager_a", tmp_path / "eager_a"], tmp_path / "x", labels=["e", "e"])
+
+
+def test_paired_differences_of_several_sweeps_are_taken_at_the_same_grid_point(tmp_path):
+    seeds = [0, 1, 2]
+    base = {(maze, seed): [0.1 * seed + offset] * 2 for maze, offset in (("square", 0.5), ("tree", 0.2))
+            for seed in seeds}
+    shifted = {key: [v + (0.01 if key[0] == "square" else -0.03) for v in curve] for key, curve in base.items()}
+    _fake_sweep(tmp_path / "eager", seeds, base, mazes=["square", "tree"])
+    _fake_sweep(tmp_path / "compiled", seeds, shifted, mazes=["square", "tree"])
+    summary = summarize_sweeps([tmp_path / "eager", tmp_path / "compiled"], tmp_path / "out",
+                               labels=["eager", "compiled"], epochs=[2]).read_text()
+    paired = summary.split("Paired by seed")[1]
+    header = next(line for line in paired.splitlines() if line.startswith("| metric |"))
+    assert header == ("| metric | compiled: maze=square − eager: maze=square | "
+                      "compiled: maze=tree − eager: maze=tree |")  # each maze against its own baseline
+    assert "| cell_coverage @ epoch 2 | +0.01 [+0.01, +0.01] (3) ** | -0.03 [-0.03, -0.03] (3) ** |" in paired

@@ -488,11 +488,13 @@ def explore_smm(
     Speed (one CPU thread): the updates dominate, hence ``num_envs=10`` (one Collector call per 10 env
     steps). ``sac_loss="fused"`` (:class:`~edl_torchrl.objectives.FusedSACLoss`, tested equal to ``SACLoss``)
     removes the vmap / TensorDict overhead of ``SACLoss``; Adam uses PyTorch's fused kernel; both minibatches
-    of a joint update come from one replay draw, and only the SAC one gets a reward; with separate policies each row runs through its own head only; denormal floats are flushed to zero while it
-    trains (``flush_denormals``: otherwise the Adam moments of dead units decay into denormals and slow every
-    later update). ``compile_update=True`` (off by default: it needs a C++ compiler and compiles at the
-    first update, up to about 20 s with Inductor's cache cold) puts the joint loss, forward and backward, through ``torch.compile`` as
-    one graph; same maths and the same random draws, about a quarter less time per epoch.
+    of a joint update come from one replay draw, and only the SAC one gets a reward; with separate policies
+    each row runs through its own head only; denormal floats are flushed to zero while it trains (``flush_denormals``: otherwise the Adam moments of dead units decay into denormals and slow every
+    later update); the target critics move by :class:`~edl_torchrl.objectives.LeafSoftUpdate`.
+    ``compile_update=True`` (off by default: it needs a C++ compiler and compiles at the first update, up to
+    about 40 s with Inductor's cache cold) puts the joint loss, the SAC batch's reward included, forward and
+    backward, through ``torch.compile`` as one graph (:func:`compile_joint_loss`); same maths and the same
+    random draws, about 40 % less time per epoch.
     ``benchmarks/smm_epoch.py`` prints the cost per cycle next to the code before these changes and a
     plain-torch floor of the same networks.
 

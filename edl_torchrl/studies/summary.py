@@ -5,7 +5,9 @@
 * ``summary.md``: per setting, every final scalar (the recipe's ``evaluation``, else its last epoch)
   and every per-epoch scalar at the requested ``epochs`` as ``mean [low, high] (n)``; then each
   setting's difference from the first setting with a bootstrap CI of the difference, marked where
-  the CI excludes 0 (the difference is outside the seed noise); then, for per-skill per-epoch lists
+  the CI excludes 0 (the difference is outside the seed noise); for settings that share seeds with their
+  baseline, the same differences paired by seed (against the first setting of the same grid point when
+  several sweeps are summarised, e.g. ``compiled: maze=tree`` against ``eager: maze=tree``); then, for per-skill per-epoch lists
   (``skill_outside_share``, ...), the mean over seeds per skill (meaningful when skill ids mean the
   same goal in every seed, e.g. fixed centroids);
 * ``summary.csv``: one row per (setting, metric) with n, mean, CI and the per-seed values;
@@ -80,6 +82,10 @@ class SettingResults:
     seeds: list[int] = field(default_factory=list)
     finals: list[dict[str, float]] = field(default_factory=list)
     curves: list[dict[str, list]] = field(default_factory=list)
+    point: str = ""  # the grid point ("maze=tree"), the same in every sweep of a multi-sweep summary
+
+    def __post_init__(self) -> None:
+        self.point = self.point or self.label
 
     def seed_values(self, key: str, epoch: int | None = None) -> dict[int, float]:
         """``{seed: value}``: the final scalar ``key`` (``epoch=None``; NaN where a seed lacks it), or its
@@ -201,7 +207,7 @@ def summarize_sweeps(directories: Sequence[str | os.PathLike], out: str | os.Pat
         spec, found, left = load_sweep(directory)
         prefix = "" if len(directories) == 1 else f"{labels[i] if labels else directory.name}: "
         for s in found:
-            s.label = prefix + s.label
+            s.point, s.label = s.label, prefix + s.label
             if s.label in by_label:
                 by_label[s.label].pool(s)
             else:
@@ -264,24 +270,40 @@ def _fmt_difference(d: float, low: float, high: float, n: int | None = None) -> 
     return f"{d:+.3g} [{low:+.3g}, {high:+.3g}]{f' ({n})' if n is not None else ''}{mark}"
 
 
+def _paired_baselines(settings: list[SettingResults]) -> list[tuple[int, int]]:
+    """``(setting, baseline)`` index pairs for the paired table: each setting against the first setting of
+    its grid point (``compiled: maze=tree`` against ``eager: maze=tree``), else against the first setting;
+    only pairs sharing at least 2 seeds."""
+    first_at = {}
+    for i, s in enumerate(settings):
+        first_at.setdefault(s.point, i)
+    pairs = []
+    for i, s in enumerate(settings):
+        base = first_at[s.point] if first_at[s.point] != i else (0 if i > 0 and len(first_at) == len(settings) else None)
+        if base is not None and len(set(settings[base].seeds) & set(s.seeds)) >= 2:
+            pairs.append((i, base))
+    return pairs
+
+
 def _paired_lines(settings: list[SettingResults], rows: list[tuple[str, list[dict[int, float]]]]) -> list[str]:
-    """Differences from the first setting seed by seed, for the settings that share at least 2 seeds with it.
+    """Differences seed by seed from a baseline (see ``_paired_baselines``), for settings sharing seeds with it.
 
     Runs of the same seed share their start (initialisation, first episodes), so per-seed differences have
     less noise than the unpaired difference of means; the CI is the bootstrap over the shared seeds.
     """
-    baseline = set(settings[0].seeds)
-    paired = [i for i, s in enumerate(settings) if i > 0 and len(baseline & set(s.seeds)) >= 2]
-    if not paired:
+    pairs = _paired_baselines(settings)
+    if not pairs:
         return []
-    lines = ["", f"Paired by seed, difference from `{settings[0].label}` (mean of the per-seed differences "
-             "[95 % CI] (shared seeds); ** = CI excludes 0):", "",
-             "| metric | " + " | ".join(settings[i].label for i in paired) + " |", "|---|" + "---|" * len(paired)]
+    lines = ["", "Paired by seed, difference from the first setting of the same grid point, else from "
+             f"`{settings[0].label}` (mean of the per-seed differences [95 % CI] (shared seeds); "
+             "** = CI excludes 0):", "",
+             "| metric | " + " | ".join(f"{settings[i].label} − {settings[b].label}" for i, b in pairs) + " |",
+             "|---|" + "---|" * len(pairs)]
     for name, by_seed in rows:
         cells = []
-        for i in paired:
-            diffs = [value - by_seed[0][seed] for seed, value in by_seed[i].items()
-                     if seed in by_seed[0] and math.isfinite(value) and math.isfinite(by_seed[0][seed])]
+        for i, b in pairs:
+            diffs = [value - by_seed[b][seed] for seed, value in by_seed[i].items()
+                     if seed in by_seed[b] and math.isfinite(value) and math.isfinite(by_seed[b][seed])]
             cells.append(_fmt_difference(*bootstrap_ci(diffs), len(diffs)) if len(diffs) >= 2 else "—")
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return lines
