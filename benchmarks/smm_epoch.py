@@ -6,8 +6,8 @@ one with the SMM reward recomputed), one aux step (discriminator + VAE) and one 
 critics, soft target update). Settings compared (everything else at the defaults):
 
 * before: every policy head on every row (``policy_routing="dense"``), the aux and SAC steps in turn
-  (``joint_update=False``) and denormal floats computed as such (``flush_denormals=False``), the library
-  before issue 15;
+  (``joint_update=False``) and denormal floats computed as such (``flush_denormals=False``): the library's
+  settings before issue 15 (the code around them, e.g. the target update, is today's);
 * now: each row through its own head (``"gather"``), both steps as one backward + one Adam step, denormals
   flushed to zero while training;
 * floor: the same networks (policy, twin critics, discriminator, VAE encoder and decoder) as plain
@@ -61,7 +61,8 @@ def _transitions(n: int, num_skills: int):
 
 
 def cycle_ms(config: SMMConfig, repeats: int) -> float:
-    """ms per cycle (two replay samples, the SMM reward, the aux and SAC steps) on a 5k-transition buffer
+    """ms per cycle (``SMMLearner.update_from``: the replay sampling, the SMM reward, the aux and SAC steps)
+    on a 5k-transition buffer
     (with ``compile_update``, compile time excluded: the warm-up calls compile)."""
     torch.manual_seed(0)
     learner = SMMLearner(config, "cpu")
