@@ -7,8 +7,8 @@
   setting's difference from the first setting with a bootstrap CI of the difference, marked where
   the CI excludes 0 (the difference is outside the seed noise); for settings that share seeds with their
   baseline, the same differences paired by seed (against the first setting of the same grid point when
-  several sweeps are summarised, e.g. ``compiled: maze=tree`` against ``eager: maze=tree``); then, for per-skill per-epoch lists
-  (``skill_outside_share``, ...), the mean over seeds per skill (meaningful when skill ids mean the
+  several sweeps are summarised, e.g. ``compiled: maze=tree`` against ``eager: maze=tree``); then, for
+  per-skill per-epoch lists (``skill_outside_share``, ...), the mean over seeds per skill (meaningful when skill ids mean the
   same goal in every seed, e.g. fixed centroids);
 * ``summary.csv``: one row per (setting, metric) with n, mean, CI and the per-seed values;
 * ``curves.png``: per-epoch curves, mean line and CI band per setting;
@@ -271,16 +271,20 @@ def _fmt_difference(d: float, low: float, high: float, n: int | None = None) -> 
 
 
 def _paired_baselines(settings: list[SettingResults]) -> list[tuple[int, int]]:
-    """``(setting, baseline)`` index pairs for the paired table: each setting against the first setting of
-    its grid point (``compiled: maze=tree`` against ``eager: maze=tree``), else against the first setting;
-    only pairs sharing at least 2 seeds."""
-    first_at = {}
+    """``(setting, baseline)`` index pairs for the paired table, only pairs sharing at least 2 seeds.
+
+    When every setting is its own grid point (one sweep), each is paired with the first setting. Otherwise
+    each setting is paired with the first setting of its grid point (``compiled: maze=tree`` against
+    ``eager: maze=tree``), and a grid point found in one sweep only gets no pair.
+    """
+    first_at: dict[str, int] = {}
     for i, s in enumerate(settings):
         first_at.setdefault(s.point, i)
+    one_per_point = len(first_at) == len(settings)
     pairs = []
-    for i, s in enumerate(settings):
-        base = first_at[s.point] if first_at[s.point] != i else (0 if i > 0 and len(first_at) == len(settings) else None)
-        if base is not None and len(set(settings[base].seeds) & set(s.seeds)) >= 2:
+    for i, s in enumerate(settings[1:], start=1):
+        base = 0 if one_per_point else first_at[s.point]
+        if base != i and len(set(settings[base].seeds) & set(s.seeds)) >= 2:
             pairs.append((i, base))
     return pairs
 
