@@ -128,6 +128,13 @@ FLAGS: list[Flag] = [
     _F("EDLOptions", "prior_region", "--prior-region", "a user prior over behaviours: only states in the box "
        "xmin,xmax,ymin,ymax feed the Discover stage (oracle: rejection sampling; SMM: filtered), so every skill's "
        "goal lies there"),
+    _F("EDLOptions", "distance", "--distance", "the distance of sr's terminal term, its inclusion rule and "
+       "--shaping: euclidean (the original) or graph (shortest paths through the explored states, one env step "
+       "per edge: it goes around walls)", lambda: ("euclidean", "graph")),
+    _F("EDLOptions", "shaping", "--shaping", "weight of potential-based shaping r + w (d(s, c_z) - d(s', c_z)) "
+       "with --distance (0 = off, the original)", minimum=0),
+    _F("EDLOptions", "graph_nodes", "--graph-nodes", "explored states kept as nodes of --distance graph "
+       "(farthest-point sampled)", minimum=2),
     _F("MIOptions", "maze", "--maze", "maze (short or the original's name)", _mazes),
     _F("MIOptions", "skills", "--num-skills", "number of skills K", minimum=2),
     _F("SMMOptions", "maze", "--maze", "maze (short or the original's name)", _mazes),
@@ -155,6 +162,7 @@ FLAGS: list[Flag] = [
     _F("LearnConfig", "normalize_advantage_per_skill", "--advantage-per-skill", "normalise advantages within each "
        "skill instead of over the batch (an ablation)", switch=True),
     # Discover stage (DiscoverConfig)
+    _F("DiscoverConfig", "codebook_size", "--num-skills", "number of skills K = VQ-VAE codes", minimum=2),
     _F("DiscoverConfig", "num_iterations", "--vqvae-iterations", "Adam steps of the VQ-VAE fit", minimum=1),
     _F("DiscoverConfig", "compile", "--compile-vqvae", "torch.compile the VQ-VAE step", switch=True),
     # Explore stage, SMM (SMMConfig; unset = SMMConfig.for_maze's value)
@@ -280,6 +288,10 @@ def edl_parser(description: str | None = None, **defaults: Any) -> RecipeArgumen
     p.add_check(_check_region)
     p.add_check(lambda a: "--prior-region applies to explored states; --centroids gives the goals itself"
                 if a.prior_region and a.centroids else None)
+    p.add_check(lambda a: "--distance graph changes --reward sr's distances or --shaping's potential: use one"
+                if a.distance == "graph" and a.reward != "sr" and not a.shaping else None)
+    p.add_check(lambda a: "--num-skills sets the VQ-VAE's codes; --centroids gives the skills itself"
+                if a.centroids is not None and a.num_skills != 10 else None)
     return p
 
 
@@ -326,6 +338,8 @@ def downstream_parser(description: str | None = None) -> RecipeArgumentParser:
 RECIPES.update({
     "edl": ("edl.py", lambda: edl_parser()),
     "edl_bottleneck": ("edl_bottleneck.py", lambda: edl_parser(maze="bottleneck", reward="sr", explore="oracle")),
+    "edl_whole_maze": ("edl_whole_maze.py", lambda: edl_parser(maze="bottleneck", reward="sr", explore="oracle",
+                                                               distance="graph", shaping=1.0)),
     "reverse_mi": ("reverse_mi.py", lambda: mi_parser()),
     "forward_mi": ("forward_mi.py", lambda: mi_parser()),
     "smm": ("smm.py", lambda: smm_parser()),

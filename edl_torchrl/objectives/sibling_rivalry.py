@@ -65,7 +65,8 @@ class SiblingOutcome(NamedTuple):
 
 
 def sibling_outcome(final_states: Tensor, goals: Tensor, *, success_radius: float = SUCCESS_RADIUS,
-                    epsilon: float = SR_EPSILON) -> SiblingOutcome:
+                    epsilon: float = SR_EPSILON,
+                    distance: Callable[[Tensor, Tensor], Tensor] | None = None) -> SiblingOutcome:
     """Anti-goals and the inclusion rule for ``P`` sibling pairs, fully batched.
 
     Args:
@@ -73,6 +74,9 @@ def sibling_outcome(final_states: Tensor, goals: Tensor, *, success_radius: floa
         goals: ``[P, 2, D]`` (or ``[P, D]``) goal of each sibling (the same within a pair for EDL).
         success_radius: success when ``||s_T - g|| <= success_radius``.
         epsilon: the closer sibling is kept when the achieved states are closer than ``epsilon``.
+        distance: ``(a [*B, D], b [*B, D]) -> [*B]`` for the inclusion rule's two comparisons (which sibling is
+            closer to the goal, and how far apart they ended); default Euclidean, as the original. Give the
+            reward's wall-aware distance (``StateDistance.pairwise``) so that the rule ranks as the reward does.
     """
     if final_states.ndim != 3 or final_states.shape[1] != 2:
         raise ValueError(f"final_states must have shape [P, 2, D], got {tuple(final_states.shape)}")
@@ -83,12 +87,18 @@ def sibling_outcome(final_states: Tensor, goals: Tensor, *, success_radius: floa
     success = (final_states - goals).norm(dim=-1) <= success_radius
     achieved = torch.where(success.unsqueeze(-1), goals, final_states)
     antigoal = achieved.flip(1)
-    dist_to_goal = (achieved - goals).norm(dim=-1)  # [P, 2]
+    if distance is None:
+        distance = _euclidean
+    dist_to_goal = distance(achieved, goals)  # [P, 2]
     closer = torch.where(dist_to_goal[:, 0] < dist_to_goal[:, 1], 0, 1)  # a0 only on a strict <
-    within_epsilon = (achieved[:, 0] - achieved[:, 1]).norm(dim=-1) < epsilon  # [P]
+    within_epsilon = distance(achieved[:, 0], achieved[:, 1]) < epsilon  # [P]
     is_closer = torch.nn.functional.one_hot(closer, 2).bool()  # [P, 2]
     include = ~is_closer | (within_epsilon.unsqueeze(1) | success)
     return SiblingOutcome(achieved=achieved, antigoal=antigoal, success=success, include=include, closer=closer)
+
+
+def _euclidean(a: Tensor, b: Tensor) -> Tensor:
+    return (a - b).norm(dim=-1)
 
 
 class SiblingRivalry:
@@ -105,6 +115,7 @@ class SiblingRivalry:
         success_radius: success radius for the achieved state (reference 0.15).
         start_sampler: ``(n, generator) -> [n, D]`` shared start states; default ``maze.sample_start``.
         seed: seeds the start-state generator (skills come from the SkillPrior's own generator).
+        distance: ``(a, b) -> [*B]`` for the inclusion rule (default Euclidean; see :func:`sibling_outcome`).
 
     Attributes:
         frames_per_batch: env steps simulated per ``collect`` (``2 * num_pairs * T``).
@@ -127,6 +138,7 @@ class SiblingRivalry:
         terminal_gamma: bool = True,
         start_sampler: Callable[[int, torch.Generator], Tensor] | None = None,
         seed: int = 0,
+        distance: Callable[[Tensor, Tensor], Tensor] | None = None,
     ):
         num_envs = env.batch_size.numel() if len(env.batch_size) == 1 else -1
         if num_envs < 2 or num_envs % 2:
@@ -147,6 +159,7 @@ class SiblingRivalry:
         self.start_sampler = start_sampler
         self.epsilon, self.success_radius = float(epsilon), float(success_radius)
         self.terminal_gamma = bool(terminal_gamma)
+        self.distance = distance
         self.generator = torch.Generator(device=env.device).manual_seed(int(seed))
         self.frames_per_batch = 2 * self.num_pairs * self.max_steps
         self.last_stats: dict[str, float] = {}
@@ -183,7 +196,7 @@ class SiblingRivalry:
             goals = self.goal_fn(final_td)
             outcome = sibling_outcome(
                 final.reshape(pairs, 2, -1), goals.reshape(pairs, 2, -1),
-                success_radius=self.success_radius, epsilon=self.epsilon,
+                success_radius=self.success_radius, epsilon=self.epsilon, distance=self.distance,
             )
             antigoal = outcome.antigoal.reshape(2 * pairs, 1, -1).expand(-1, self.max_steps, -1)
             batch.set("antigoal", antigoal.clone())

@@ -20,11 +20,12 @@ from edl_torchrl.modules import make_beta_actor, make_value_critic
 from edl_torchrl.objectives.sibling_rivalry import SR_HIDDEN_SIZES, SiblingRivalry
 from edl_torchrl.pipelines.options import EDLOptions, RunOptions
 from edl_torchrl.rewards.edl import centroid_log_likelihood, make_edl_reward
+from edl_torchrl.rewards.shaping import PotentialShaping
 from edl_torchrl.stages import LearnConfig, StageRunner
 from edl_torchrl.utils import seeded
 
 __all__ = ["EDLLearner", "EDL_CURVES", "build_edl_learner", "edl_evaluation", "explore_states", "run_edl",
-           "save_edl_figures", "skill_layout"]
+           "save_edl_figures", "skill_layout", "state_distance"]
 
 #: Per-epoch curves drawn into ``curves.png``.
 EDL_CURVES = ("eval_return", "cell_coverage", "skills_outside_by_mean", "skills_reaching_goal", "train_return",
@@ -82,6 +83,33 @@ def skill_layout(options: EDLOptions, maze, runner: StageRunner, run: RunOptions
     return layout
 
 
+def state_distance(options: EDLOptions, maze, runner: StageRunner, run: RunOptions, layout):
+    """The whole-maze variant's distance: None for the original (``--distance euclidean`` without
+    ``--shaping``), Euclidean for shaping alone, or a graph over the explored states (``--distance graph``,
+    built once into ``distance/``; the Explore stage runs for it even with ``--centroids``). Refuses, before
+    any training, a saved graph of other states or goals and any skill the graph cannot connect to the start."""
+    from edl_torchrl.distances import EuclideanDistance, ExploredGraphDistance
+
+    centroids = layout.centroids()
+    if options.distance == "euclidean":
+        return EuclideanDistance(centroids).to(run.device) if options.shaping else None
+    states = explore_states(options, maze, runner, run)["observation"]
+
+    def build():
+        distance = ExploredGraphDistance.build(states, maze, centroids, num_landmarks=options.graph_nodes,
+                                               seed=run.seed)
+        distance.save(runner.run / "distance")
+        return distance
+
+    distance = runner.stage("distance", build, lambda: ExploredGraphDistance.load(runner.run / "distance", maze, states),
+                            **{"nodes": min(options.graph_nodes, states.shape[0])})
+    if distance.goals.shape != centroids.shape or not torch.allclose(distance.goals.cpu(), centroids.cpu()):
+        raise ValueError(f"{runner.run / 'distance'} was built for other goals than this run's skills")
+    starts = maze.sample_start(256, generator=torch.Generator(device=maze.device).manual_seed(run.seed))
+    distance.check_reachable(starts, layout.used_codes if options.skill_prior == "used" else None)
+    return distance.to(run.device)
+
+
 @dataclasses.dataclass
 class EDLLearner:
     """What the Learn stage gets: env, reward, actor, critic, the Sibling Rivalry source (or None), the
@@ -105,33 +133,47 @@ class EDLLearner:
         return dict(reward=self.reward, model_loss=None, evaluator=self.evaluator, completion_fn=completion)
 
 
-def build_edl_learner(options: EDLOptions, learn_config: LearnConfig, maze, layout, run: RunOptions) -> EDLLearner:
+def build_edl_learner(options: EDLOptions, learn_config: LearnConfig, maze, layout, run: RunOptions,
+                      distance: nn.Module | None = None) -> EDLLearner:
     """Learn's parts: the env with EDL's skill prior (codebook vectors as skills), the EDL reward of the
     layout's goals, the Beta policy and critic (3 hidden layers and an anti-goal critic for EDL+SR, as the
-    original runs it), and for ``--reward sr`` Sibling Rivalry as the batch source."""
+    original runs it), and for ``--reward sr`` Sibling Rivalry as the batch source. ``distance``
+    (:func:`state_distance`) makes sr's distances wall-aware (``--distance graph``) and shapes the reward
+    (``--shaping``)."""
     sr, device, seed = options.sibling_rivalry, run.device, run.seed
     num_envs = 2 * learn_config.num_envs if sr else learn_config.num_envs
     env = TransformedEnv(PointMazeEnv(maze, num_envs=num_envs, max_steps=50, device=device, seed=seed),
                          _skill_prior(options, layout, seed, device))
-    reward_kwargs = {"rectify": options.anti_goal == "rectified"} if sr else {}
-    reward = make_edl_reward(options.reward, layout.reward_model, **reward_kwargs).to(device)
+    graph = distance if options.distance == "graph" else None
+    reward = _edl_reward(options, layout, graph if sr else None).to(device)
+    if options.shaping:
+        reward = PotentialShaping(reward, distance, options.shaping, gamma=1.0 if sr else learn_config.gamma)
+    inclusion = graph.pairwise if graph is not None and sr else None
     hidden = (128,) * (options.hidden_layers or (len(SR_HIDDEN_SIZES) if sr else 2))
     critic_keys = ("observation", "skill", "antigoal") if sr else ("observation", "skill")
     with seeded(seed):  # network initialisation
         actor = make_beta_actor(2, layout.code_size, hidden, device=device)
         critic = make_value_critic(2 + layout.code_size + (2 if sr else 0), hidden, in_keys=critic_keys, device=device)
     starts = maze.start_sampler(oracle_fraction=options.oracle_starts) if options.oracle_starts else None
-    source = SiblingRivalry(env, reward, epsilon=options.sr_epsilon, start_sampler=starts, seed=seed) if sr else None
+    source = SiblingRivalry(env, reward, epsilon=options.sr_epsilon, start_sampler=starts, seed=seed,
+                            distance=inclusion) if sr else None
     skill_ids = layout.used_codes if options.skill_prior == "used" else list(range(layout.num_codes))
     pairs = None
     if sr:  # the reference's own evaluation: a fresh round of sibling pairs on an env of its own
         eval_env = TransformedEnv(PointMazeEnv(maze, num_envs=2 * learn_config.eval_rollouts_per_skill, device=device,
                                                seed=seed + 1), _skill_prior(options, layout, seed + 1, device))
-        pairs = SiblingRivalry(eval_env, reward, epsilon=options.sr_epsilon, seed=seed + 1)
+        pairs = SiblingRivalry(eval_env, reward, epsilon=options.sr_epsilon, seed=seed + 1, distance=inclusion)
     evaluator = EDLEvaluator(env, layout.centroids(), skill_ids, rollouts_per_skill=learn_config.eval_rollouts_per_skill,
                              reward=None if sr else reward, sr_pairs=pairs, seed=seed)
     config = dataclasses.replace(learn_config, **(source.learn_overrides if source is not None else {}))
     return EDLLearner(env, reward, actor, critic, source, evaluator, config, skill_ids)
+
+
+def _edl_reward(options: EDLOptions, layout, graph: nn.Module | None) -> nn.Module:
+    kwargs = {}
+    if options.sibling_rivalry:
+        kwargs = {"rectify": options.anti_goal == "rectified", "state_distance": graph}
+    return make_edl_reward(options.reward, layout.reward_model, **kwargs)
 
 
 def _skill_prior(options: EDLOptions, layout, seed: int, device):
@@ -151,10 +193,17 @@ def edl_evaluation(learner: EDLLearner, maze, layout, rollouts_per_skill: int, s
     return summary, rollouts
 
 
-def save_edl_figures(run_dir, maze, layout, rollouts, per_epoch: dict, skill_ids) -> None:
-    """``skills.png``, ``reward_landscapes.png`` (Appendix Fig. 10), ``curves.png``, ``skills_by_epoch.png``;
-    skills are coloured by code id as in the Discover stage's ``centroids.png`` / ``partition.png``."""
+def save_edl_figures(run_dir, maze, layout, rollouts, per_epoch: dict, skill_ids, distance=None) -> None:
+    """``skills.png``, ``reward_landscapes.png`` (Appendix Fig. 10), ``curves.png``, ``skills_by_epoch.png``,
+    and with a graph distance ``distance_landscapes.png`` (minus the distance to each skill's goal); skills are
+    coloured by code id as in the Discover stage's ``centroids.png`` / ``partition.png``."""
     centroids = layout.centroids()
+    if distance is not None and hasattr(distance, "far"):
+        far = float(distance.far)
+        landscape = plot_reward_landscapes(
+            maze, lambda s, k: -distance.to_goal(s.to(centroids), torch.full(s.shape[:-1], k, dtype=torch.long)),
+            layout.num_codes, vmin=-far, vmax=0.0, cmap="viridis")
+        save_figure(landscape, Path(run_dir) / "distance_landscapes.png")
     save_figure(plot_skills(maze, rollouts.positions, skill_ids=rollouts.skill_ids.tolist(), num_colors=layout.num_codes),
                 Path(run_dir) / "skills.png")
     landscape = plot_reward_landscapes(maze, lambda s, k: centroid_log_likelihood(s.to(centroids), centroids[k]),
@@ -194,8 +243,9 @@ def run_edl(args, recipe: str = "edl", default_out: str | None = None) -> dict:
     times, tic = {}, time.perf_counter()
 
     layout = skill_layout(options, maze, runner, run, discover_config)                  # 1-2. Explore, Discover
+    distance = state_distance(options, maze, runner, run, layout)                       # (whole-maze variant)
     times["discover"] = time.perf_counter() - tic
-    learner = build_edl_learner(options, learn_config, maze, layout, run)               # 3. Learn
+    learner = build_edl_learner(options, learn_config, maze, layout, run, distance)     # 3. Learn
     result = learn(learner.env, learner.actor, learner.critic, learner.config, run_dir=runner.run,
                    logger=make_logger(runner.run, run.logger), device=run.device, **learner.learn_kwargs())
     result.save(runner.run / "policy")
@@ -203,7 +253,7 @@ def run_edl(args, recipe: str = "edl", default_out: str | None = None) -> dict:
     times["learn"] = time.perf_counter() - tic - times["discover"]
     final, rollouts = edl_evaluation(learner, maze, layout, learn_config.eval_rollouts_per_skill, run.seed)  # 4.
     save_edl_figures(runner.run.path, maze, layout, rollouts, runner.run.read_metrics().get("per_epoch", {}),
-                     learner.skill_ids)
+                     learner.skill_ids, distance)
     final.update(stage_time_s=times, learn_s_per_epoch=sum(r.get("epoch_time", 0.0) for r in result.history)
                  / max(len(result.history), 1))
     runner.run.update_metrics({"evaluation": final})

@@ -37,6 +37,9 @@ class EDLOptions:
     anti_goal: str = "rectified"
     oracle_starts: float = 0.0
     prior_region: str | None = None
+    distance: str = "euclidean"
+    shaping: float = 0.0
+    graph_nodes: int = 1024
 
     @property
     def sibling_rivalry(self) -> bool:

@@ -9,6 +9,7 @@ from edl_torchrl.rewards.edl import (
     centroid_log_likelihood,
     make_edl_reward,
 )
+from edl_torchrl.rewards.shaping import PotentialShaping
 from edl_torchrl.rewards.smm import SMMReward
 
 __all__ = [
@@ -22,5 +23,6 @@ __all__ = [
     "EDLSiblingRivalryReward",
     "centroid_log_likelihood",
     "make_edl_reward",
+    "PotentialShaping",
     "SMMReward",
 ]

@@ -127,6 +127,10 @@ class EDLSiblingRivalryReward(EDLGoalReward):
     :class:`~edl_torchrl.objectives.SiblingRivalry`). The anti-goal term is paid only on the last transition,
     marked by ``last_step_key`` (default ``("next", "done")``: every episode is exactly T steps long), and is
     clipped at 0 from above when ``rectify`` (the reference's ``rect=True``).
+
+    ``state_distance`` (a :class:`~edl_torchrl.distances.StateDistance` built for these centroids, e.g. an
+    :class:`~edl_torchrl.distances.ExploredGraphDistance`) replaces the two Euclidean distances of the terminal
+    term with wall-aware ones; the success bonus keeps the Euclidean radius. None (default): the original.
     """
 
     def __init__(
@@ -137,6 +141,7 @@ class EDLSiblingRivalryReward(EDLGoalReward):
         antigoal_key: NestedKey = "antigoal",
         last_step_key: NestedKey = ("next", "done"),
         rectify: bool = True,
+        state_distance: nn.Module | None = None,
         **keys,
     ):
         super().__init__(centroids, **keys)
@@ -144,16 +149,28 @@ class EDLSiblingRivalryReward(EDLGoalReward):
         self.antigoal_key = antigoal_key
         self.last_step_key = last_step_key
         self.rectify = bool(rectify)
+        self.state_distance = state_distance
 
     def forward(self, td: TensorDictBase) -> Tensor:
         next_state, goal = self.next_state(td), self.goal(td)
         d_goal = (next_state - goal).norm(dim=-1, keepdim=True)
-        d_antigoal = (next_state - td.get(self.antigoal_key)).norm(dim=-1, keepdim=True)
-        shaped = d_antigoal - d_goal
-        if self.rectify:
-            shaped = shaped.clamp(max=0.0)
         last = td.get(self.last_step_key).reshape(d_goal.shape).to(d_goal.dtype)
+        if self.state_distance is None:
+            d_antigoal = (next_state - td.get(self.antigoal_key)).norm(dim=-1, keepdim=True)
+            shaped = self.terminal_term(d_goal, d_antigoal)
+        else:  # wall-aware distances, computed on the last steps only (the term is zero elsewhere)
+            rows = last.squeeze(-1) > 0
+            final, skill = next_state[rows], td.get(self.skill_id_key)[rows]
+            shaped = torch.zeros_like(d_goal)
+            shaped[rows] = self.terminal_term(self.state_distance.to_goal(final, skill).unsqueeze(-1),
+                                              self.state_distance.pairwise(final, td.get(self.antigoal_key)[rows])
+                                              .unsqueeze(-1))
         return (d_goal <= self.success_radius).to(d_goal.dtype) + last * shaped
+
+    def terminal_term(self, d_goal: Tensor, d_antigoal: Tensor) -> Tensor:
+        """``d(s_T, ag) - d(s_T, g)``, clipped at 0 from above when ``rectify``."""
+        shaped = d_antigoal - d_goal
+        return shaped.clamp(max=0.0) if self.rectify else shaped
 
 
 class EDLPosteriorReward(nn.Module):
