@@ -128,6 +128,7 @@ FLAGS: list[Flag] = [
     _F("EDLOptions", "prior_region", "--prior-region", "a user prior over behaviours: only states in the box "
        "xmin,xmax,ymin,ymax feed the Discover stage (oracle: rejection sampling; SMM: filtered), so every skill's "
        "goal lies there"),
+    _F("EDLOptions", "skills", "--num-skills", "number of skills K", minimum=2),
     _F("EDLOptions", "distance", "--distance", "the distance of sr's terminal term, its inclusion rule and "
        "--shaping: euclidean (the original) or graph (shortest paths through the explored states, one env step "
        "per edge: it goes around walls)", lambda: ("euclidean", "graph")),
@@ -162,7 +163,6 @@ FLAGS: list[Flag] = [
     _F("LearnConfig", "normalize_advantage_per_skill", "--advantage-per-skill", "normalise advantages within each "
        "skill instead of over the batch (an ablation)", switch=True),
     # Discover stage (DiscoverConfig)
-    _F("DiscoverConfig", "codebook_size", "--num-skills", "number of skills K = VQ-VAE codes", minimum=2),
     _F("DiscoverConfig", "num_iterations", "--vqvae-iterations", "Adam steps of the VQ-VAE fit", minimum=1),
     _F("DiscoverConfig", "compile", "--compile-vqvae", "torch.compile the VQ-VAE step", switch=True),
     # Explore stage, SMM (SMMConfig; unset = SMMConfig.for_maze's value)

@@ -236,7 +236,7 @@ def run_edl(args, recipe: str = "edl", default_out: str | None = None) -> dict:
     torch.set_num_threads(1)
     run, options = build_config(args, "RunOptions"), build_config(args, "EDLOptions")
     learn_config = build_config(args, "LearnConfig", seed=run.seed, progress=run.progress)
-    discover_config = build_config(args, "DiscoverConfig")
+    discover_config = build_config(args, "DiscoverConfig", codebook_size=options.skills)
     maze = get_maze(options.maze, device=run.device)
     out = run.out or default_out or f"runs/edl_{options.reward}_{maze.name}_s{run.seed}"
     runner = StageRunner(out, run_settings(recipe, run, options, learn_config, discover_config), force_new=run.force_new)

@@ -21,11 +21,13 @@ class RunOptions:
 
 @dataclass
 class EDLOptions:
-    """The EDL recipes' choices: maze, reward, where states come from, and the EDL+SR switches."""
+    """The EDL recipes' choices: maze, reward, where states come from, the number of skills (the VQ-VAE's codes),
+    the EDL+SR switches and the whole-maze variant's distance."""
 
     maze: str = "square"
     reward: str = "sr"
     explore: str = "oracle"
+    skills: int = 10
     smm_buffer: str | None = None
     smm_epoch: int | None = None
     centroids: str | None = None

@@ -1,0 +1,159 @@
+"""Wall-aware distances from explored states, the rewards that use them, and the whole-maze pipeline."""
+import json
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from edl_torchrl.cli import edl_parser
+from edl_torchrl.distances import DisconnectedGoalError, EuclideanDistance, ExploredGraphDistance, StateDistance
+from edl_torchrl.envs import get_maze
+from edl_torchrl.objectives.sibling_rivalry import sibling_outcome
+from edl_torchrl.pipelines.edl import run_edl
+from edl_torchrl.rewards import EDLSiblingRivalryReward, PotentialShaping
+from edl_torchrl.stages import explore_oracle, save_states
+
+BOTTLENECK_GOALS = torch.tensor([[0.0, 0.0], [0.0, 5.0], [9.0, 9.0]])
+
+
+@pytest.fixture(scope="module")
+def bottleneck():
+    return get_maze("bottleneck")
+
+
+@pytest.fixture(scope="module")
+def graph(bottleneck):
+    states = explore_oracle(bottleneck, 2048, generator=torch.Generator().manual_seed(0))["observation"]
+    return ExploredGraphDistance.build(states, bottleneck, BOTTLENECK_GOALS, num_landmarks=512, seed=0), states
+
+
+def test_graph_distance_goes_around_walls_and_is_euclidean_in_the_open(graph):
+    distance, _ = graph
+    assert isinstance(distance, StateDistance)
+    # (0, 4) and (0, 5) are one cell apart across the start room's top wall: the way round is long
+    around = distance.pairwise(torch.tensor([[0.0, 4.0]]), torch.tensor([[0.0, 5.0]]))
+    assert around.item() > 10.0
+    # inside the start room there is no wall: the path through explored states is close to the straight line
+    a, b = torch.tensor([[0.0, 0.0], [0.2, 3.8]]), torch.tensor([[3.0, 3.0], [3.9, 0.1]])
+    straight = (a - b).norm(dim=-1)
+    assert torch.all(distance.pairwise(a, b) >= straight - 1e-5)
+    assert torch.all(distance.pairwise(a, b) <= 1.05 * straight)
+    # one unobstructed step apart: exactly Euclidean
+    assert distance.pairwise(torch.tensor([[1.0, 1.0]]), torch.tensor([[1.5, 1.2]])).item() == pytest.approx(
+        math.hypot(0.5, 0.2), abs=1e-5)
+
+
+def test_distance_to_goals_matches_pairwise_and_is_symmetric(graph):
+    distance, _ = graph
+    states = get_maze("bottleneck").sample_uniform(64, generator=torch.Generator().manual_seed(3))
+    goal_id = torch.arange(64) % 3
+    to_goal = distance.to_goal(states, goal_id)
+    pairwise = distance.pairwise(states, BOTTLENECK_GOALS[goal_id])
+    assert torch.allclose(to_goal, pairwise, atol=1e-4)
+    assert torch.allclose(distance.pairwise(states, states.flip(0)), distance.pairwise(states.flip(0), states),
+                          atol=1e-4)
+    assert distance.to_goal(states.reshape(8, 8, 2), goal_id.reshape(8, 8)).shape == (8, 8)
+
+
+def test_unexplored_goal_is_named_before_training(bottleneck):
+    # explored states only in the start room: a goal in the top-left room cannot be connected
+    states = explore_oracle(bottleneck, 1024, predicate=bottleneck.in_start_room,
+                            generator=torch.Generator().manual_seed(0))["observation"]
+    distance = ExploredGraphDistance.build(states, bottleneck, BOTTLENECK_GOALS, num_landmarks=256)
+    with pytest.raises(DisconnectedGoalError, match=r"skill 1 at \(0\.00, 5\.00\).*skill 2 at \(9\.00, 9\.00\)"):
+        distance.check_reachable(bottleneck.sample_start(16, generator=torch.Generator().manual_seed(0)))
+    distance.check_reachable(torch.tensor([[0.0, 0.0]]), goal_ids=[0])  # the start room's own goal is fine
+    # rewards stay finite off the graph: the "far" value
+    assert torch.isfinite(distance.to_goal(torch.tensor([[9.0, 9.0]]), torch.tensor([0]))).all()
+
+
+def test_a_distance_of_another_maze_or_other_states_is_refused(graph, bottleneck, tmp_path):
+    distance, states = graph
+    distance.save(tmp_path / "d")
+    loaded = ExploredGraphDistance.load(tmp_path / "d", bottleneck, states)
+    probe = torch.tensor([[0.0, 4.0], [9.0, 0.0]])
+    assert torch.allclose(loaded.to_goal(probe, torch.tensor([1, 2])), distance.to_goal(probe, torch.tensor([1, 2])))
+    with pytest.raises(ValueError, match="built for maze 'bottleneck', not 'square'"):
+        ExploredGraphDistance.load(tmp_path / "d", get_maze("square"))
+    with pytest.raises(ValueError, match="another set of explored states"):
+        ExploredGraphDistance.load(tmp_path / "d", bottleneck, states[1:])
+
+
+def _transitions(obs, next_obs, skill, last=None):
+    n = obs.shape[0]
+    return TensorDict({"observation": obs, "skill_id": skill, "antigoal": torch.zeros(n, 2),
+                       "next": {"observation": next_obs,
+                                "done": torch.ones(n, 1, dtype=torch.bool) if last is None else last}}, [n])
+
+
+def test_potential_shaping_adds_the_distance_decrease():
+    goals = torch.tensor([[0.0, 0.0], [3.0, 4.0]])
+    base = EDLSiblingRivalryReward(goals)
+    shaped = PotentialShaping(base, EuclideanDistance(goals), weight=2.0)
+    td = _transitions(torch.tensor([[3.0, 0.0], [0.0, 0.0]]), torch.tensor([[1.0, 0.0], [0.0, 0.0]]),
+                      torch.tensor([0, 1]), last=torch.zeros(2, 1, dtype=torch.bool))
+    # skill 0: d 3 -> 1 (+2 x 2); skill 1: d 5 -> 5 (0); base reward 0 (not within 0.15, not the last step)
+    assert shaped(td).squeeze(-1).tolist() == pytest.approx([4.0, 0.0])
+    assert shaped.goal(td).tolist() == goals.tolist()
+    with pytest.raises(ValueError, match="positive"):
+        PotentialShaping(base, EuclideanDistance(goals), weight=0.0)
+
+
+def test_sr_terminal_term_with_a_distance(graph):
+    distance, _ = graph
+    # a final state just below the start room's top wall; the goal just above it; the anti-goal at the start
+    td = _transitions(torch.tensor([[0.0, 3.9]]), torch.tensor([[0.0, 4.2]]), torch.tensor([1]))
+    euclid = EDLSiblingRivalryReward(BOTTLENECK_GOALS)(td).item()
+    assert euclid == pytest.approx(min(0.0, 4.2 - 0.8), abs=1e-5)  # ||s-ag|| 4.2 > ||s-g|| 0.8: no penalty
+    walls = EDLSiblingRivalryReward(BOTTLENECK_GOALS, state_distance=distance)(td).item()
+    d_goal = distance.to_goal(torch.tensor([[0.0, 4.2]]), torch.tensor([1])).item()
+    d_ag = distance.pairwise(torch.tensor([[0.0, 4.2]]), torch.zeros(1, 2)).item()
+    assert d_goal > d_ag  # around the wall the goal is farther than the start
+    assert walls == pytest.approx(d_ag - d_goal, abs=1e-5)
+    same = EDLSiblingRivalryReward(BOTTLENECK_GOALS, state_distance=EuclideanDistance(BOTTLENECK_GOALS))(td).item()
+    assert same == pytest.approx(euclid, abs=1e-6)
+
+
+def test_inclusion_rule_ranks_siblings_by_the_given_distance(graph):
+    distance, _ = graph
+    goal = torch.tensor([[0.0, 5.0]])
+    # sibling 0 ends just below the wall (Euclidean-closer), sibling 1 ends in the top-right room (closer around)
+    finals = torch.tensor([[[0.0, 4.0], [5.5, 6.0]]])
+    assert sibling_outcome(finals, goal).closer.item() == 0
+    assert sibling_outcome(finals, goal, distance=distance.pairwise).closer.item() == 1
+
+
+def test_whole_maze_recipe_builds_checks_and_reuses_its_distance(tmp_path):
+    tiny = ["--epochs", "1", "--updates-per-epoch", "2", "--batch-episodes", "4", "--vqvae-iterations", "300",
+            "--num-samples", "512", "--graph-nodes", "256", "--eval-rollouts", "2", "--no-progress"]
+    parser = edl_parser(maze="bottleneck", distance="graph", shaping=1.0)
+    out = tmp_path / "wm"
+    final = run_edl(parser.parse_args([*tiny, "--out", str(out)]), "edl_whole_maze")
+    assert {"cell_coverage", "skills_reaching_goal", "skills_outside_by_mean"} <= set(final)
+    assert (out / "distance" / "graph_distance.pt").exists() and (out / "distance_landscapes.png").exists()
+    meta = json.loads((out / "distance" / "graph_distance.json").read_text())
+    assert meta["maze"] == "bottleneck" and meta["nodes"] == 256
+    built = (out / "distance" / "graph_distance.pt").stat().st_mtime_ns
+    run_edl(parser.parse_args([*tiny, "--out", str(out)]), "edl_whole_maze")  # rerun: the saved graph is loaded
+    assert (out / "distance" / "graph_distance.pt").stat().st_mtime_ns == built
+    # explored states only in the start room, a centroid in the far corner: named before any training
+    maze = get_maze("bottleneck")
+    save_states(explore_oracle(maze, 512, predicate=maze.in_start_room, generator=torch.Generator().manual_seed(0)),
+                tmp_path / "room_states")
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"centroids": [[0.0, 0.0], [2.0, 2.0], [9.0, 9.0]]}))
+    with pytest.raises(DisconnectedGoalError, match=r"skill 2 at \(9\.00, 9\.00\)"):
+        run_edl(parser.parse_args([*tiny, "--centroids", str(bad), "--explore", "smm", "--smm-buffer",
+                                   str(tmp_path / "room_states"), "--out", str(tmp_path / "bad")]), "edl_whole_maze")
+    assert not (tmp_path / "bad" / "checkpoint.pt").exists()
+
+
+def test_whole_maze_flags_refuse_what_does_nothing():
+    parser = edl_parser(maze="bottleneck")
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--distance", "graph", "--reward", "dense"])
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--centroids", "x.json", "--num-skills", "20"])
+    assert parser.parse_args(["--distance", "graph", "--reward", "dense", "--shaping", "1"]).shaping == 1.0
+    assert parser.parse_args(["--num-skills", "30"]).num_skills == 30
