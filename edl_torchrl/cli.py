@@ -15,7 +15,7 @@ import typing
 from collections.abc import Callable, Sequence
 from typing import Any
 
-__all__ = ["FLAGS", "RECIPES", "Flag", "RecipeArgumentError", "RecipeArgumentParser", "build_config", "check_args",
+__all__ = ["FLAGS", "RECIPES", "WHOLE_MAZE_DEFAULTS", "Flag", "RecipeArgumentError", "RecipeArgumentParser", "build_config", "check_args",
            "config_values", "downstream_parser", "edl_parser", "make_parser", "mi_parser", "recipe_parser", "smm_parser"]
 
 
@@ -272,6 +272,10 @@ def build_config(args: argparse.Namespace, config: str, **fixed: Any):
     return _config_classes()[config](**{**config_values(args, config), **fixed})
 
 
+#: ``recipes/edl_whole_maze.py``'s defaults (the rest are EDL's): docs/results/whole_maze.md has the study behind them.
+WHOLE_MAZE_DEFAULTS: dict[str, Any] = dict(maze="bottleneck", reward="sr", explore="oracle", distance="graph",
+                                           shaping=1.0)
+
 #: recipe name -> (script under ``recipes/``, parser factory). The sweep tool runs these.
 RECIPES: dict[str, tuple[str, Callable[[], RecipeArgumentParser]]] = {}
 
@@ -338,8 +342,7 @@ def downstream_parser(description: str | None = None) -> RecipeArgumentParser:
 RECIPES.update({
     "edl": ("edl.py", lambda: edl_parser()),
     "edl_bottleneck": ("edl_bottleneck.py", lambda: edl_parser(maze="bottleneck", reward="sr", explore="oracle")),
-    "edl_whole_maze": ("edl_whole_maze.py", lambda: edl_parser(maze="bottleneck", reward="sr", explore="oracle",
-                                                               distance="graph", shaping=1.0)),
+    "edl_whole_maze": ("edl_whole_maze.py", lambda: edl_parser(**WHOLE_MAZE_DEFAULTS)),
     "reverse_mi": ("reverse_mi.py", lambda: mi_parser()),
     "forward_mi": ("forward_mi.py", lambda: mi_parser()),
     "smm": ("smm.py", lambda: smm_parser()),

@@ -21,11 +21,8 @@ added between Discover and Learn:
 
 ``docs/results/whole_maze.md`` measures each part against plain EDL+SR on the same seeds.
 """
-from edl_torchrl.cli import edl_parser
+from edl_torchrl.cli import WHOLE_MAZE_DEFAULTS, edl_parser
 from edl_torchrl.pipelines.edl import run_edl
-
-#: The variant's defaults (the rest are EDL's): see docs/results/whole_maze.md for the study behind them.
-WHOLE_MAZE_DEFAULTS = dict(maze="bottleneck", reward="sr", explore="oracle", distance="graph", shaping=1.0)
 
 
 def main(argv=None) -> dict:

@@ -4,7 +4,7 @@
     python recipes/paper.py fig3 --epochs 50         # the paper's budget (3 seeds)
     python recipes/paper.py fig6                     # Appendix A, exact: no training
 
-Figures: fig1 (bottleneck: forward MI, reverse MI, EDL), fig2 (square maze: reverse MI, forward MI, EDL with
+Figures: fig1 (bottleneck: forward MI, reverse MI, EDL, and EDL's whole-maze variant), fig2 (square maze: reverse MI, forward MI, EDL with
 oracle and with SMM states), fig3 (corridor: how much each method's skills depend on the start state), fig4
 (tree maze, and EDL with a prior over the left half), fig6 (Appendix A: rewards of known vs novel states),
 fig7 (forward MI's goal states vs EDL's centroids), fig8 / fig9 / fig10 (forward-MI reward landscapes /

@@ -108,3 +108,26 @@ def test_smm_compiled_update_on_cuda():
             learner.joint_update(aux_batch.clone(), sac_batch.clone())
     for (name, a), b in zip(compiled.state_dict().items(), eager.state_dict().values()):
         torch.testing.assert_close(a, b, msg=name, rtol=1e-3, atol=1e-4)
+
+
+def test_graph_distance_and_whole_maze_rewards_on_cuda():
+    from edl_torchrl.distances import ExploredGraphDistance
+    from edl_torchrl.rewards import EDLSiblingRivalryReward, PotentialShaping
+
+    maze = get_maze("bottleneck")
+    states = explore_oracle(maze, 1024, generator=torch.Generator().manual_seed(0))["observation"]
+    goals = torch.tensor([[0.0, 0.0], [0.0, 5.0]])
+    on_cpu = ExploredGraphDistance.build(states, maze, goals, num_landmarks=256)
+    on_gpu = ExploredGraphDistance.build(states.to(CUDA), maze.to(CUDA), goals.to(CUDA), num_landmarks=256)
+    moved = on_cpu.to(CUDA)
+    probe = torch.tensor([[0.0, 4.0], [9.0, 9.0]], device=CUDA)
+    ids = torch.tensor([1, 0], device=CUDA)
+    assert torch.allclose(moved.to_goal(probe, ids), on_cpu.to_goal(probe.cpu(), ids.cpu()).to(CUDA), atol=1e-4)
+    assert torch.allclose(on_gpu.to_goal(probe, ids), moved.to_goal(probe, ids), atol=1e-3)
+    reward = PotentialShaping(EDLSiblingRivalryReward(goals, state_distance=moved), moved).to(CUDA)
+    from tensordict import TensorDict
+    td = TensorDict({"observation": probe, "skill_id": ids, "antigoal": probe.flip(0),
+                     "next": {"observation": probe + 0.1, "done": torch.ones(2, 1, dtype=torch.bool, device=CUDA)}},
+                    [2], device=CUDA)
+    out = reward(td)
+    assert out.device.type == "cuda" and torch.isfinite(out).all()

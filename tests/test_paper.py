@@ -10,6 +10,7 @@ from edl_torchrl.paper import run_figure
 
 TINY_PPO = ["--updates-per-epoch", "1", "--batch-episodes", "4", "--eval-rollouts", "2"]
 TINY = {"edl": [*TINY_PPO, "--vqvae-iterations", "50", "--num-samples", "256"],
+        "edl_whole_maze": [*TINY_PPO, "--vqvae-iterations", "50", "--num-samples", "1024", "--graph-nodes", "512"],
         "reverse_mi": TINY_PPO, "forward_mi": TINY_PPO,
         "smm": ["--epochs", "1", "--steps-per-epoch", "200", "--warmup-steps", "100"]}
 
@@ -34,7 +35,7 @@ def test_bottleneck_figures_share_their_runs(tmp_path):
     nearest = torch.cdist(goals, free).min(-1).values  # the free state closest to each centroid
     assert (torch.linalg.vector_norm(peaks - goals, dim=-1) <= nearest + 0.1).all()
     fig1 = run_figure("fig1", epochs=1, out=tmp_path, recipe_flags=TINY)
-    assert set(fig1["methods"]) == {"forward_mi", "reverse_mi", "edl_oracle"}
+    assert set(fig1["methods"]) == {"forward_mi", "reverse_mi", "edl_oracle", "edl_whole_maze"}
     assert all(0 <= m["skills_outside"]["mean"] <= 10 for m in fig1["methods"].values())
     for figure in ("fig1", "fig7", "fig8", "fig10", "fig11"):
         assert (tmp_path / f"{figure}.png").stat().st_size > 0 and _numbers(tmp_path, figure)["figure"] == figure

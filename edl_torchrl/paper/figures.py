@@ -27,7 +27,8 @@ __all__ = ["BUILDERS", "ci", "start_dependence"]
 
 ROLLOUTS = 20
 NAMES = {"reverse_mi": "reverse MI", "forward_mi": "forward MI", "edl_oracle": "EDL (oracle)",
-         "edl_smm": "EDL (SMM)", "edl_prior_left": "EDL (prior: left half)"}
+         "edl_smm": "EDL (SMM)", "edl_prior_left": "EDL (prior: left half)",
+         "edl_whole_maze": "EDL, whole-maze variant"}
 
 
 def ci(values) -> dict[str, Any]:
@@ -68,8 +69,9 @@ def _methods_figure(out: Path, maze: str, names: list[str], seeds: list[int], ti
 
 
 def fig1(out: Path, seeds: list[int]):
-    return _methods_figure(out, "bottleneck", ["forward_mi", "reverse_mi", "edl_oracle"], seeds,
-                           "Figure 1: forward MI, reverse MI and EDL on the bottleneck maze")
+    return _methods_figure(out, "bottleneck", ["forward_mi", "reverse_mi", "edl_oracle", "edl_whole_maze"], seeds,
+                           "Figure 1: forward MI, reverse MI and EDL on the bottleneck maze, and EDL's whole-maze "
+                           "variant (graph distance in Sibling Rivalry, shaping)")
 
 
 def fig2(out: Path, seeds: list[int]):

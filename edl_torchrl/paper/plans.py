@@ -15,7 +15,7 @@ __all__ = ["DEFAULTS", "FIGURES", "RunPlan", "figure_runs", "run_dir"]
 
 #: figure -> (default seeds, default Learn epochs, what it shows)
 DEFAULTS: dict[str, tuple[int, int, str]] = {
-    "fig1": (1, 50, "bottleneck: forward MI, reverse MI and EDL (oracle) skills side by side"),
+    "fig1": (1, 50, "bottleneck: forward MI, reverse MI, EDL (oracle) and the whole-maze variant side by side"),
     "fig2": (1, 25, "square maze: reverse MI, forward MI, EDL (oracle), EDL (SMM)"),
     "fig3": (3, 10, "corridor from the centre and from the left end: start dependence of each method's skills"),
     "fig4": (1, 25, "tree maze: baselines, EDL on oracle / SMM states, EDL with a prior over the left half"),
@@ -72,11 +72,11 @@ def figure_runs(figure: str, out: Path, epochs: int) -> list[RunPlan]:
                 _learn("edl", "tree", "edl_prior_left", epochs, f"--prior-region={TREE_PRIOR}"),
                 RunPlan("tree", "smm", "smm", ("--maze", "tree", "--epochs", "5")),  # EDL reads its epoch-5 buffer
                 _learn("edl", "tree", "edl_smm", epochs, "--explore", "smm", "--smm-buffer", smm_dir("tree"), phase=1)]
-    bottleneck = {"fig1": ("forward_mi", "reverse_mi", "edl"), "fig7": ("forward_mi", "edl"), "fig8": ("forward_mi",),
+    bottleneck = {"fig1": ("forward_mi", "reverse_mi", "edl", "edl_whole_maze"), "fig7": ("forward_mi", "edl"), "fig8": ("forward_mi",),
                   "fig9": ("reverse_mi",), "fig10": ("edl",), "fig11": ("edl",)}
     if figure in bottleneck:
         return [_learn(recipe, "bottleneck", recipe if recipe != "edl" else "edl_oracle", epochs)
-                for recipe in bottleneck[figure]]
+                for recipe in bottleneck[figure]]  # run names: the recipe's, "edl_oracle" for plain EDL
     if figure == "fig6":
         return []
     raise ValueError(f"unknown figure {figure!r}; choose one of {', '.join(FIGURES)}")

@@ -20,7 +20,7 @@ from edl_torchrl.utils import RunDir
 
 __all__ = ["TrainedSkills", "load_skills"]
 
-EDL_RECIPES = ("edl", "edl_bottleneck")
+EDL_RECIPES = ("edl", "edl_bottleneck", "edl_whole_maze")
 MI_RECIPES = ("reverse_mi", "forward_mi")
 
 
