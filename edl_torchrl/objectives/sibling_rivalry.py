@@ -261,6 +261,9 @@ def sr_skill_stats(skills, pairs: int = 100, seed: int = 0) -> list[dict]:
     options = skills.settings.get("EDLOptions", {})
     if options.get("reward") != "sr":
         raise ValueError(f"not an EDL+SR run (reward={options.get('reward')!r})")
+    if options.get("distance", "euclidean") != "euclidean" or options.get("shaping"):
+        raise ValueError("sr_skill_stats replays the original's Euclidean SR reward; this run was trained with "
+                         f"--distance {options.get('distance')} --shaping {options.get('shaping')}")
     maze, layout, device = skills.maze, skills.layout, skills.env.device
     env = TransformedEnv(PointMazeEnv(maze, num_envs=2 * pairs, device=device, seed=seed),
                          layout.skill_prior(seed=seed, only_used=options.get("skill_prior", "used") == "used",
