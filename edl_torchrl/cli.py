@@ -136,6 +136,9 @@ FLAGS: list[Flag] = [
        "with --distance (0 = off, the original)", minimum=0),
     _F("EDLOptions", "graph_nodes", "--graph-nodes", "explored states kept as nodes of --distance graph "
        "(farthest-point sampled)", minimum=2),
+    _F("EDLOptions", "start_curriculum", "--start-curriculum", "share of sr's training pairs that start on their "
+       "skill's path through the --distance graph, from near its centroid back to the start over the first half "
+       "of training (0 = off, the original; evaluation always starts in the start cell)", minimum=0),
     _F("MIOptions", "maze", "--maze", "maze (short or the original's name)", _mazes),
     _F("MIOptions", "skills", "--num-skills", "number of skills K", minimum=2),
     _F("SMMOptions", "maze", "--maze", "maze (short or the original's name)", _mazes),
@@ -294,6 +297,9 @@ def edl_parser(description: str | None = None, **defaults: Any) -> RecipeArgumen
                 if a.prior_region and a.centroids else None)
     p.add_check(lambda a: "--distance graph changes --reward sr's distances or --shaping's potential: use one"
                 if a.distance == "graph" and a.reward != "sr" and not a.shaping else None)
+    p.add_check(lambda a: "--start-curriculum needs --reward sr and --distance graph (its paths)"
+                if a.start_curriculum and (a.reward != "sr" or a.distance != "graph") else None)
+    p.add_check(lambda a: "--start-curriculum is a share: it must lie in [0, 1]" if a.start_curriculum > 1 else None)
     p.add_check(lambda a: "--num-skills sets the VQ-VAE's codes; --centroids gives the skills itself"
                 if a.centroids is not None and a.num_skills != 10 else None)
     return p

@@ -1,6 +1,7 @@
 """Wall-aware distances from explored states, the rewards that use them, and the whole-maze pipeline."""
 import json
 import math
+from pathlib import Path
 
 import pytest
 import torch
@@ -15,6 +16,8 @@ from edl_torchrl.rewards import EDLSiblingRivalryReward, PotentialShaping
 from edl_torchrl.stages import explore_oracle, save_states
 
 BOTTLENECK_GOALS = torch.tensor([[0.0, 0.0], [0.0, 5.0], [9.0, 9.0]])
+ANCHOR = Path(__file__).resolve().parents[1] / "docs" / "anchors" / "original_bottleneck_run1_centroids.json"
+MIN_DISTANCE_GAIN = 1.0
 
 
 @pytest.fixture(scope="module")
@@ -157,3 +160,83 @@ def test_whole_maze_flags_refuse_what_does_nothing():
         parser.parse_args(["--centroids", "x.json", "--num-skills", "20"])
     assert parser.parse_args(["--distance", "graph", "--reward", "dense", "--shaping", "1"]).shaping == 1.0
     assert parser.parse_args(["--num-skills", "30"]).num_skills == 30
+
+
+def test_shaped_graph_reward_brings_skills_closer_to_their_centroids(bottleneck):
+    """A few seeded epochs of the whole-maze variant on the original's run-1 centroids: the mean distance
+    (around the walls) from each skill's final states to its centroid falls well below the untrained policy's."""
+    from edl_torchrl.eval import rollout_skills
+    from edl_torchrl.pipelines.edl import build_edl_learner
+    from edl_torchrl.pipelines.options import EDLOptions, RunOptions
+    from edl_torchrl.stages import FixedCentroids, LearnConfig, learn
+
+    layout = FixedCentroids.from_json(ANCHOR, maze=bottleneck)
+    states = explore_oracle(bottleneck, 2048, generator=torch.Generator().manual_seed(0))["observation"]
+    distance = ExploredGraphDistance.build(states, bottleneck, layout.centroids(), num_landmarks=512)
+    options = EDLOptions(maze="bottleneck", distance="graph", shaping=1.0)
+    config = LearnConfig(epochs=3, updates_per_epoch=8, num_envs=10, eval_rollouts_per_skill=2, progress=False)
+    learner = build_edl_learner(options, config, bottleneck, layout, RunOptions(seed=0), distance)
+
+    def mean_final_distance() -> float:
+        rollouts = rollout_skills(learner.actor, learner.env, rollouts_per_skill=10, skill_ids=learner.skill_ids,
+                                  start_state="center", seed=0, keep_data=False)
+        final = rollouts.positions[:, :, -1]
+        ids = rollouts.skill_ids.reshape(-1, 1).expand(final.shape[:2])
+        return float(distance.to_goal(final, ids).mean())
+
+    before = mean_final_distance()
+    learn(learner.env, learner.actor, learner.critic, learner.config, **learner.learn_kwargs())
+    after = mean_final_distance()
+    assert after < before - MIN_DISTANCE_GAIN, (before, after)
+
+
+def test_start_curriculum_moves_back_along_the_path(graph):
+    from edl_torchrl.stages.start_curriculum import PathStartCurriculum
+
+    distance, _ = graph
+    start = torch.tensor([0.0, 0.0])
+    curriculum = PathStartCurriculum(distance, start, total_batches=10, share=1.0, ramp=0.5)
+    generator = torch.Generator().manual_seed(0)
+    skills = torch.full((200,), 1)  # the goal behind the start room's top wall
+    default = torch.zeros(200, 2)
+    early = curriculum.starts(skills, default, generator)
+    assert distance.to_goal(early, skills).max() < 1.0  # next to the goal at first
+    for _ in range(5):
+        curriculum.step()
+    assert curriculum.progress == 1.0
+    late = curriculum.starts(skills, default, generator)
+    d_goal, d_start = distance.to_goal(late, skills), distance.pairwise(late, default)
+    total = distance.to_goal(default[:1], skills[:1]).item()
+    assert d_goal.max() > 0.7 * total  # anywhere on the path now, back to the start
+    assert torch.all(d_goal + d_start <= total + 1.0 + 1e-3)  # and only on the path: around the wall, not across
+    half = PathStartCurriculum(distance, start, total_batches=10, share=0.5)
+    kept = (half.starts(skills, default, generator) == default).all(dim=1).float().mean()
+    assert 0.35 < kept < 0.65
+    curriculum.load_state_dict(half.state_dict())
+    assert curriculum.batches == 0
+    with pytest.raises(ValueError, match="share"):
+        PathStartCurriculum(distance, start, total_batches=10, share=0.0)
+
+
+def test_sibling_rivalry_uses_the_curriculum_for_training_pairs_only(graph, bottleneck):
+    from torchrl.envs import TransformedEnv
+
+    from edl_torchrl.envs import PointMazeEnv
+    from edl_torchrl.modules import make_beta_actor
+    from edl_torchrl.objectives.sibling_rivalry import SiblingRivalry
+    from edl_torchrl.stages.start_curriculum import PathStartCurriculum
+    from edl_torchrl.transforms import SkillPrior
+
+    distance, _ = graph
+    env = TransformedEnv(PointMazeEnv(bottleneck, num_envs=8, seed=0), SkillPrior(3, seed=0))
+    curriculum = PathStartCurriculum(distance, torch.zeros(2), total_batches=4, share=1.0)
+    source = SiblingRivalry(env, EDLSiblingRivalryReward(BOTTLENECK_GOALS, state_distance=distance), seed=0,
+                            distance=distance.pairwise, start_curriculum=curriculum)
+    actor = make_beta_actor(2, 3, (16,))
+    batch = source.collect(actor)
+    assert curriculum.batches == 1 and source.last_stats["curriculum_progress"] == pytest.approx(0.5)
+    first, skill = batch[:, 0].get("observation"), batch[:, 0].get("skill_id")
+    assert torch.all(distance.to_goal(first, skill) < 1.0)  # the first batch's pairs start next to their goals
+    source.evaluate(actor)
+    assert curriculum.batches == 1  # evaluation pairs start in the start cell and do not advance the clock
+    assert source.state_dict()["start_curriculum"] == {"batches": 1}

@@ -116,6 +116,8 @@ class SiblingRivalry:
         start_sampler: ``(n, generator) -> [n, D]`` shared start states; default ``maze.sample_start``.
         seed: seeds the start-state generator (skills come from the SkillPrior's own generator).
         distance: ``(a, b) -> [*B]`` for the inclusion rule (default Euclidean; see :func:`sibling_outcome`).
+        start_curriculum: moves a share of the *training* pairs' starts onto their skill's path
+            (:class:`~edl_torchrl.stages.start_curriculum.PathStartCurriculum`); ``evaluate`` never uses it.
 
     Attributes:
         frames_per_batch: env steps simulated per ``collect`` (``2 * num_pairs * T``).
@@ -139,6 +141,7 @@ class SiblingRivalry:
         start_sampler: Callable[[int, torch.Generator], Tensor] | None = None,
         seed: int = 0,
         distance: Callable[[Tensor, Tensor], Tensor] | None = None,
+        start_curriculum=None,
     ):
         num_envs = env.batch_size.numel() if len(env.batch_size) == 1 else -1
         if num_envs < 2 or num_envs % 2:
@@ -160,6 +163,7 @@ class SiblingRivalry:
         self.epsilon, self.success_radius = float(epsilon), float(success_radius)
         self.terminal_gamma = bool(terminal_gamma)
         self.distance = distance
+        self.start_curriculum = start_curriculum
         self.generator = torch.Generator(device=env.device).manual_seed(int(seed))
         self.frames_per_batch = 2 * self.num_pairs * self.max_steps
         self.last_stats: dict[str, float] = {}
@@ -170,18 +174,21 @@ class SiblingRivalry:
 
     # ------------------------------------------------------------------ rollouts
     def rollout_pairs(self, policy: nn.Module, exploration: ExplorationType = ExplorationType.RANDOM,
-                      skill_ids: Tensor | None = None):
+                      skill_ids: Tensor | None = None, training: bool = False):
         """Play ``num_pairs`` sibling pairs; returns ``(batch [2P, T] with antigoals and rewards, outcome)``.
 
         ``skill_ids`` (``[P]`` long, optional) fixes each pair's skill instead of drawing it from the prior
-        (diagnostics: e.g. all pairs on one skill).
+        (diagnostics: e.g. all pairs on one skill). ``training``: the start curriculum, if any, applies.
         """
         pairs, device = self.num_pairs, self.env.device
-        starts = self.start_sampler(pairs, self.generator).to(device).repeat_interleave(2, dim=0)
+        starts = self.start_sampler(pairs, self.generator).to(device)
         if skill_ids is None:
             skill_ids = self.prior.sample(pairs)
         elif skill_ids.shape != (pairs,):
             raise ValueError(f"skill_ids must have shape [{pairs}] (one per pair), got {tuple(skill_ids.shape)}")
+        if training and self.start_curriculum is not None:
+            starts = self.start_curriculum.starts(skill_ids, starts, self.generator)
+        starts = starts.repeat_interleave(2, dim=0)
         skills = skill_ids.to(device=device, dtype=torch.long).repeat_interleave(2)
         reset_input = TensorDict(
             {"start_state": starts, self.prior.start_skill_id_key: skills}, batch_size=[2 * pairs], device=device
@@ -223,8 +230,11 @@ class SiblingRivalry:
 
     def collect(self, policy: nn.Module) -> TensorDictBase:
         """One PPO batch: the included sibling episodes ``[B', T]`` (``B' <= 2 * num_pairs``)."""
-        batch, outcome = self.rollout_pairs(policy)
+        batch, outcome = self.rollout_pairs(policy, training=True)
         self.last_stats = self.statistics(batch, outcome)
+        if self.start_curriculum is not None:
+            self.start_curriculum.step()
+            self.last_stats["curriculum_progress"] = self.start_curriculum.progress
         return batch[outcome.include.reshape(-1)]
 
     def evaluate(self, policy: nn.Module) -> dict[str, float]:
@@ -239,6 +249,8 @@ class SiblingRivalry:
         env_generator = getattr(base, "_generator", None)
         if isinstance(env_generator, torch.Generator):
             state["env_generator"] = env_generator.get_state()
+        if self.start_curriculum is not None:
+            state["start_curriculum"] = self.start_curriculum.state_dict()
         return state
 
     def load_state_dict(self, state: dict) -> None:
@@ -247,6 +259,8 @@ class SiblingRivalry:
         env_generator = getattr(base, "_generator", None)
         if "env_generator" in state and isinstance(env_generator, torch.Generator):
             env_generator.set_state(state["env_generator"].cpu())
+        if self.start_curriculum is not None and "start_curriculum" in state:
+            self.start_curriculum.load_state_dict(state["start_curriculum"])
 
 
 def sr_skill_stats(skills, pairs: int = 100, seed: int = 0) -> list[dict]:

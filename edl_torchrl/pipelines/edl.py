@@ -22,6 +22,7 @@ from edl_torchrl.pipelines.options import EDLOptions, RunOptions
 from edl_torchrl.rewards.edl import centroid_log_likelihood, make_edl_reward
 from edl_torchrl.rewards.shaping import PotentialShaping
 from edl_torchrl.stages import LearnConfig, StageRunner
+from edl_torchrl.stages.start_curriculum import PathStartCurriculum
 from edl_torchrl.utils import seeded
 
 __all__ = ["EDLLearner", "EDL_CURVES", "build_edl_learner", "edl_evaluation", "explore_states", "run_edl",
@@ -155,8 +156,12 @@ def build_edl_learner(options: EDLOptions, learn_config: LearnConfig, maze, layo
         actor = make_beta_actor(2, layout.code_size, hidden, device=device)
         critic = make_value_critic(2 + layout.code_size + (2 if sr else 0), hidden, in_keys=critic_keys, device=device)
     starts = maze.start_sampler(oracle_fraction=options.oracle_starts) if options.oracle_starts else None
+    curriculum = None
+    if options.start_curriculum:
+        curriculum = PathStartCurriculum(graph, maze.start_cells[0], learn_config.epochs * learn_config.updates_per_epoch,
+                                         share=options.start_curriculum)
     source = SiblingRivalry(env, reward, epsilon=options.sr_epsilon, start_sampler=starts, seed=seed,
-                            distance=inclusion) if sr else None
+                            distance=inclusion, start_curriculum=curriculum) if sr else None
     skill_ids = layout.used_codes if options.skill_prior == "used" else list(range(layout.num_codes))
     pairs = None
     if sr:  # the reference's own evaluation: a fresh round of sibling pairs on an env of its own

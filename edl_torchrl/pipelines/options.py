@@ -42,6 +42,7 @@ class EDLOptions:
     distance: str = "euclidean"
     shaping: float = 0.0
     graph_nodes: int = 1024
+    start_curriculum: float = 0.0
 
     @property
     def sibling_rivalry(self) -> bool:
