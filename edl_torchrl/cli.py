@@ -139,6 +139,8 @@ FLAGS: list[Flag] = [
     _F("EDLOptions", "start_curriculum", "--start-curriculum", "share of sr's training pairs that start on their "
        "skill's path through the --distance graph, from near its centroid back to the start over the first half "
        "of training (0 = off, the original; evaluation always starts in the start cell)", minimum=0),
+    _F("EDLOptions", "guide", "--guide", "weight of the KL pull of a stuck skill towards the sibling whose "
+       "training episodes pass closest (--distance graph) to its centroid (0 = off, the original)", minimum=0),
     _F("MIOptions", "maze", "--maze", "maze (short or the original's name)", _mazes),
     _F("MIOptions", "skills", "--num-skills", "number of skills K", minimum=2),
     _F("SMMOptions", "maze", "--maze", "maze (short or the original's name)", _mazes),
@@ -300,6 +302,8 @@ def edl_parser(description: str | None = None, **defaults: Any) -> RecipeArgumen
     p.add_check(lambda a: "--start-curriculum needs --reward sr and --distance graph (its paths)"
                 if a.start_curriculum and (a.reward != "sr" or a.distance != "graph") else None)
     p.add_check(lambda a: "--start-curriculum is a share: it must lie in [0, 1]" if a.start_curriculum > 1 else None)
+    p.add_check(lambda a: "--guide needs --reward sr and --distance graph (who comes closest to a centroid)"
+                if a.guide and (a.reward != "sr" or a.distance != "graph") else None)
     p.add_check(lambda a: "--num-skills sets the VQ-VAE's codes; --centroids gives the skills itself"
                 if a.centroids is not None and a.num_skills != 10 else None)
     return p

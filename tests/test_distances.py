@@ -234,9 +234,80 @@ def test_sibling_rivalry_uses_the_curriculum_for_training_pairs_only(graph, bott
                             distance=distance.pairwise, start_curriculum=curriculum)
     actor = make_beta_actor(2, 3, (16,))
     batch = source.collect(actor)
-    assert curriculum.batches == 1 and source.last_stats["curriculum_progress"] == pytest.approx(0.5)
+    assert curriculum.batches == 1 and curriculum.progress == pytest.approx(0.5)
     first, skill = batch[:, 0].get("observation"), batch[:, 0].get("skill_id")
     assert torch.all(distance.to_goal(first, skill) < 1.0)  # the first batch's pairs start next to their goals
     source.evaluate(actor)
     assert curriculum.batches == 1  # evaluation pairs start in the start cell and do not advance the clock
     assert source.state_dict()["start_curriculum"] == {"batches": 1}
+
+
+def test_distance_to_all_goals_matches_each_goal(graph):
+    distance, _ = graph
+    states = get_maze("bottleneck").sample_uniform(40, generator=torch.Generator().manual_seed(5)).reshape(4, 10, 2)
+    every = distance.to_all_goals(states)
+    assert every.shape == (4, 10, 3)
+    for k in range(3):
+        assert torch.allclose(every[..., k], distance.to_goal(states, torch.full((4, 10), k)), atol=1e-4)
+    euclid = EuclideanDistance(BOTTLENECK_GOALS)
+    assert torch.allclose(euclid.to_all_goals(states)[..., 2], (states - BOTTLENECK_GOALS[2]).norm(dim=-1))
+
+
+def _episodes(paths, skills):
+    """Episodes ``[E, T]`` whose next observations are ``paths [E, T, 2]``."""
+    e, t = paths.shape[:2]
+    return TensorDict({"skill_id": torch.as_tensor(skills).reshape(e, 1).expand(e, t),
+                       "next": {"observation": paths}}, [e, t])
+
+
+def test_stuck_skill_is_guided_by_the_sibling_that_passes_its_centroid(graph):
+    from edl_torchrl.objectives.guide import StuckSkillGuide
+
+    distance, _ = graph  # goals (0, 0), (0, 5) behind the start room's top wall, (9, 9)
+    guide = StuckSkillGuide(distance, 3, warmup_batches=2)
+    steps = torch.linspace(0, 1, 20).unsqueeze(-1)
+    # skill 2 goes up the right corridor and passes (0, 5) on its way to (9, 9)... it ends at (9, 9)
+    up_right = torch.cat([torch.tensor([5.0, 0.0]) * steps, torch.tensor([[5.0, 0.0]]) + torch.tensor([0.0, 7.0]) * steps,
+                          torch.tensor([[5.0, 7.0]]) + torch.tensor([-5.0, -2.0]) * steps,
+                          torch.tensor([[0.0, 5.0]]) + torch.tensor([9.0, 4.0]) * steps])
+    stuck = torch.tensor([0.0, 4.0]).expand(80, 2)  # skill 1 presses against the wall under its centroid
+    home = torch.zeros(80, 2)  # skill 0 stays at its centroid, the start
+    batch = _episodes(torch.stack([home, stuck, up_right]), [0, 1, 2])
+    guide.observe(batch)
+    assert guide.guides().tolist() == [-1, -1, -1]  # warm-up
+    guide.observe(batch)
+    assert guide.guides().tolist() == [-1, 2, -1]  # skill 1 is stuck, skill 2 passed its centroid; 0 and 2 succeed
+    state = guide.state_dict()
+    fresh = StuckSkillGuide(distance, 3, warmup_batches=2)
+    fresh.load_state_dict(state)
+    assert fresh.guides().tolist() == [-1, 2, -1]
+
+
+def test_guided_ppo_loss_pulls_only_the_stuck_skill(graph):
+    from edl_torchrl.modules import make_beta_actor, make_value_critic
+    from edl_torchrl.objectives.guide import GuidedPPOLoss, StuckSkillGuide
+    from edl_torchrl.stages import LearnConfig
+    from edl_torchrl.stages.learn_components import make_ppo_loss
+
+    distance, _ = graph
+    torch.manual_seed(0)
+    actor, critic = make_beta_actor(2, 3, (16,)), make_value_critic(5, (16,))
+    guide = StuckSkillGuide(distance, 3, warmup_batches=0)
+    loss = GuidedPPOLoss(make_ppo_loss(actor, critic, LearnConfig()), guide, torch.eye(3), coef=2.0)
+    n = 12
+    td = TensorDict({"observation": torch.rand(n, 2), "skill_id": torch.arange(n) % 3, "skill": torch.eye(3)[torch.arange(n) % 3],
+                     "action": torch.rand(n, 2) * 1.8 - 0.9, "action_log_prob": torch.zeros(n),
+                     "advantage": torch.randn(n, 1), "value_target": torch.randn(n, 1), "state_value": torch.zeros(n, 1)},
+                    [n])
+    assert "skill_id" in loss.in_keys
+    assert loss(td)["loss_guide"].item() == 0.0  # nobody observed: nobody stuck
+    guide.closest = torch.tensor([[0.0, 1.0, 9.0], [9.0, 5.0, 9.0], [9.0, 9.0, 0.0]])  # skill 0 passes 1's goal
+    guide.success = torch.tensor([1.0, 0.0, 1.0])
+    out = loss(td)
+    assert out["guided_share"].item() == pytest.approx(4 / 12)
+    assert out["loss_guide"].item() > 0
+    actor.zero_grad()
+    out["loss_guide"].backward()
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in actor.parameters())
+    with pytest.raises(ValueError, match="positive"):
+        GuidedPPOLoss(make_ppo_loss(actor, critic, LearnConfig()), guide, torch.eye(3), coef=0.0)

@@ -16,11 +16,14 @@ class StateDistance(Protocol):
     ``pairwise(a, b)``: states ``[*B, D]`` and ``[*B, D]`` -> ``[*B]``.
     ``to_goal(states, goal_id)``: states ``[*B, D]`` and goal indices ``[*B]`` (long) -> ``[*B]``, the distance
     to the goals the distance was built for (EDL: the skill centroids ``c_z``).
+    ``to_all_goals(states)``: ``[*B, D]`` -> ``[*B, K]``, the distance to every goal.
     """
 
     def pairwise(self, a: Tensor, b: Tensor) -> Tensor: ...
 
     def to_goal(self, states: Tensor, goal_id: Tensor) -> Tensor: ...
+
+    def to_all_goals(self, states: Tensor) -> Tensor: ...
 
 
 class EuclideanDistance(nn.Module):
@@ -38,3 +41,6 @@ class EuclideanDistance(nn.Module):
 
     def to_goal(self, states: Tensor, goal_id: Tensor) -> Tensor:
         return (states - self.goals[goal_id.long()]).norm(dim=-1)
+
+    def to_all_goals(self, states: Tensor) -> Tensor:
+        return (states.unsqueeze(-2) - self.goals).norm(dim=-1)

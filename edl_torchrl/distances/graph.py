@@ -178,6 +178,16 @@ class ExploredGraphDistance(nn.Module):
         direct = self._direct(states, self.goals[goal_id])
         return self._finite(torch.minimum(via, direct), strict).reshape(shape)
 
+    def to_all_goals(self, states: Tensor) -> Tensor:
+        """Distance from states ``[*B, 2]`` to every goal -> ``[*B, K]`` (each state joins the graph once)."""
+        shape = states.shape[:-1]
+        flat = states.reshape(-1, 2).float()
+        index, cost = self.anchor(flat)
+        via = (cost.unsqueeze(0) + self.goal_table[:, index]).amin(dim=-1)  # [K, N]
+        k = self.goals.shape[0]
+        direct = self._direct(flat.repeat(k, 1), self.goals.repeat_interleave(flat.shape[0], dim=0)).reshape(k, -1)
+        return self._finite(torch.minimum(via, direct), False).T.reshape(*shape, k)
+
     def _direct(self, a: Tensor, b: Tensor) -> Tensor:
         seen = one_step_reach(self._maze(a.device), a, b, self.step_limit)
         return torch.where(seen, (a - b).norm(dim=-1), torch.full_like(a[:, 0], float("inf")))

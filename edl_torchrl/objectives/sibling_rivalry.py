@@ -118,6 +118,8 @@ class SiblingRivalry:
         distance: ``(a, b) -> [*B]`` for the inclusion rule (default Euclidean; see :func:`sibling_outcome`).
         start_curriculum: moves a share of the *training* pairs' starts onto their skill's path
             (:class:`~edl_torchrl.stages.start_curriculum.PathStartCurriculum`); ``evaluate`` never uses it.
+        batch_observer: sees every training rollout before the inclusion rule drops any (``observe(batch)``,
+            e.g. :class:`~edl_torchrl.objectives.guide.StuckSkillGuide`); checkpointed with the source.
 
     Attributes:
         frames_per_batch: env steps simulated per ``collect`` (``2 * num_pairs * T``).
@@ -142,6 +144,7 @@ class SiblingRivalry:
         seed: int = 0,
         distance: Callable[[Tensor, Tensor], Tensor] | None = None,
         start_curriculum=None,
+        batch_observer=None,
     ):
         num_envs = env.batch_size.numel() if len(env.batch_size) == 1 else -1
         if num_envs < 2 or num_envs % 2:
@@ -164,6 +167,7 @@ class SiblingRivalry:
         self.terminal_gamma = bool(terminal_gamma)
         self.distance = distance
         self.start_curriculum = start_curriculum
+        self.batch_observer = batch_observer
         self.generator = torch.Generator(device=env.device).manual_seed(int(seed))
         self.frames_per_batch = 2 * self.num_pairs * self.max_steps
         self.last_stats: dict[str, float] = {}
@@ -232,9 +236,10 @@ class SiblingRivalry:
         """One PPO batch: the included sibling episodes ``[B', T]`` (``B' <= 2 * num_pairs``)."""
         batch, outcome = self.rollout_pairs(policy, training=True)
         self.last_stats = self.statistics(batch, outcome)
+        if self.batch_observer is not None:
+            self.batch_observer.observe(batch)
         if self.start_curriculum is not None:
             self.start_curriculum.step()
-            self.last_stats["curriculum_progress"] = self.start_curriculum.progress
         return batch[outcome.include.reshape(-1)]
 
     def evaluate(self, policy: nn.Module) -> dict[str, float]:
@@ -249,8 +254,9 @@ class SiblingRivalry:
         env_generator = getattr(base, "_generator", None)
         if isinstance(env_generator, torch.Generator):
             state["env_generator"] = env_generator.get_state()
-        if self.start_curriculum is not None:
-            state["start_curriculum"] = self.start_curriculum.state_dict()
+        for name in ("start_curriculum", "batch_observer"):
+            if getattr(self, name) is not None:
+                state[name] = getattr(self, name).state_dict()
         return state
 
     def load_state_dict(self, state: dict) -> None:
@@ -259,8 +265,9 @@ class SiblingRivalry:
         env_generator = getattr(base, "_generator", None)
         if "env_generator" in state and isinstance(env_generator, torch.Generator):
             env_generator.set_state(state["env_generator"].cpu())
-        if self.start_curriculum is not None and "start_curriculum" in state:
-            self.start_curriculum.load_state_dict(state["start_curriculum"])
+        for name in ("start_curriculum", "batch_observer"):
+            if getattr(self, name) is not None and name in state:
+                getattr(self, name).load_state_dict(state[name])
 
 
 def sr_skill_stats(skills, pairs: int = 100, seed: int = 0) -> list[dict]:

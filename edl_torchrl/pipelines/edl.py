@@ -17,12 +17,15 @@ from edl_torchrl.envs import SUCCESS_RADIUS, PointMazeEnv
 from edl_torchrl.eval import (EDLEvaluator, plot_curves, plot_reward_landscapes, plot_skill_epochs, plot_skills,
                               rollout_skills, save_figure)
 from edl_torchrl.modules import make_beta_actor, make_value_critic
+from edl_torchrl.objectives.guide import GuidedPPOLoss, StuckSkillGuide
 from edl_torchrl.objectives.sibling_rivalry import SR_HIDDEN_SIZES, SiblingRivalry
 from edl_torchrl.pipelines.options import EDLOptions, RunOptions
 from edl_torchrl.rewards.edl import centroid_log_likelihood, make_edl_reward
 from edl_torchrl.rewards.shaping import PotentialShaping
 from edl_torchrl.stages import LearnConfig, StageRunner
+from edl_torchrl.stages.learn_components import make_ppo_loss
 from edl_torchrl.stages.start_curriculum import PathStartCurriculum
+from edl_torchrl.transforms.lookup import find_skill_prior
 from edl_torchrl.utils import seeded
 
 __all__ = ["EDLLearner", "EDL_CURVES", "build_edl_learner", "edl_evaluation", "explore_states", "run_edl",
@@ -124,11 +127,13 @@ class EDLLearner:
     evaluator: EDLEvaluator
     config: LearnConfig
     skill_ids: list[int]
+    loss_module: Any = None
 
     def learn_kwargs(self) -> dict[str, Any]:
         """Keyword arguments of :func:`~edl_torchrl.stages.learn` for this learner."""
         if self.source is not None:
-            return dict(source=self.source, reward=None, model_loss=None, evaluator=self.evaluator)
+            return dict(source=self.source, reward=None, model_loss=None, evaluator=self.evaluator,
+                        loss_module=self.loss_module)
         completion = (lambda batch: self.reward.distance(batch[:, -1]).squeeze(-1) <= SUCCESS_RADIUS) \
             if hasattr(self.reward, "distance") else None
         return dict(reward=self.reward, model_loss=None, evaluator=self.evaluator, completion_fn=completion)
@@ -160,8 +165,10 @@ def build_edl_learner(options: EDLOptions, learn_config: LearnConfig, maze, layo
     if options.start_curriculum:
         curriculum = PathStartCurriculum(graph, maze.start_cells[0], learn_config.epochs * learn_config.updates_per_epoch,
                                          share=options.start_curriculum)
+    guide = StuckSkillGuide(graph, layout.num_codes, warmup_batches=learn_config.updates_per_epoch) \
+        if options.guide else None
     source = SiblingRivalry(env, reward, epsilon=options.sr_epsilon, start_sampler=starts, seed=seed,
-                            distance=inclusion, start_curriculum=curriculum) if sr else None
+                            distance=inclusion, start_curriculum=curriculum, batch_observer=guide) if sr else None
     skill_ids = layout.used_codes if options.skill_prior == "used" else list(range(layout.num_codes))
     pairs = None
     if sr:  # the reference's own evaluation: a fresh round of sibling pairs on an env of its own
@@ -171,7 +178,12 @@ def build_edl_learner(options: EDLOptions, learn_config: LearnConfig, maze, layo
     evaluator = EDLEvaluator(env, layout.centroids(), skill_ids, rollouts_per_skill=learn_config.eval_rollouts_per_skill,
                              reward=None if sr else reward, sr_pairs=pairs, seed=seed)
     config = dataclasses.replace(learn_config, **(source.learn_overrides if source is not None else {}))
-    return EDLLearner(env, reward, actor, critic, source, evaluator, config, skill_ids)
+    loss = None
+    if guide is not None:
+        vectors = find_skill_prior(env, "the guide").embedding
+        loss = lambda actor, critic, config: GuidedPPOLoss(  # noqa: E731
+            make_ppo_loss(actor, critic, config), guide, vectors, options.guide)
+    return EDLLearner(env, reward, actor, critic, source, evaluator, config, skill_ids, loss)
 
 
 def _edl_reward(options: EDLOptions, layout, graph: nn.Module | None) -> nn.Module:

@@ -43,6 +43,7 @@ class EDLOptions:
     shaping: float = 0.0
     graph_nodes: int = 1024
     start_curriculum: float = 0.0
+    guide: float = 0.0
 
     @property
     def sibling_rivalry(self) -> bool:
