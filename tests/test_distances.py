@@ -137,6 +137,10 @@ def test_whole_maze_recipe_builds_checks_and_reuses_its_distance(tmp_path):
     assert (out / "distance" / "graph_distance.pt").exists() and (out / "distance_landscapes.png").exists()
     meta = json.loads((out / "distance" / "graph_distance.json").read_text())
     assert meta["maze"] == "bottleneck" and meta["nodes"] == 256
+    from edl_torchrl.pipelines.trained import load_skills
+
+    skills = load_skills(out)  # what recipes/downstream.py and recipes/paper.py read
+    assert skills.recipe == "edl_whole_maze" and skills.num_skills == final["num_skills"]
     built = (out / "distance" / "graph_distance.pt").stat().st_mtime_ns
     run_edl(parser.parse_args([*tiny, "--out", str(out)]), "edl_whole_maze")  # rerun: the saved graph is loaded
     assert (out / "distance" / "graph_distance.pt").stat().st_mtime_ns == built
