@@ -161,12 +161,7 @@ def build_edl_learner(options: EDLOptions, learn_config: LearnConfig, maze, layo
         actor = make_beta_actor(2, layout.code_size, hidden, device=device)
         critic = make_value_critic(2 + layout.code_size + (2 if sr else 0), hidden, in_keys=critic_keys, device=device)
     starts = maze.start_sampler(oracle_fraction=options.oracle_starts) if options.oracle_starts else None
-    curriculum = None
-    if options.start_curriculum:
-        curriculum = PathStartCurriculum(graph, maze.start_cells[0], learn_config.epochs * learn_config.updates_per_epoch,
-                                         share=options.start_curriculum)
-    guide = StuckSkillGuide(graph, layout.num_codes, warmup_batches=learn_config.updates_per_epoch) \
-        if options.guide else None
+    curriculum, guide = _curriculum_and_guide(options, learn_config, maze, layout, graph)
     source = SiblingRivalry(env, reward, epsilon=options.sr_epsilon, start_sampler=starts, seed=seed,
                             distance=inclusion, start_curriculum=curriculum, batch_observer=guide) if sr else None
     skill_ids = layout.used_codes if options.skill_prior == "used" else list(range(layout.num_codes))
@@ -178,12 +173,26 @@ def build_edl_learner(options: EDLOptions, learn_config: LearnConfig, maze, layo
     evaluator = EDLEvaluator(env, layout.centroids(), skill_ids, rollouts_per_skill=learn_config.eval_rollouts_per_skill,
                              reward=None if sr else reward, sr_pairs=pairs, seed=seed)
     config = dataclasses.replace(learn_config, **(source.learn_overrides if source is not None else {}))
-    loss = None
-    if guide is not None:
-        vectors = find_skill_prior(env, "the guide").embedding
-        loss = lambda actor, critic, config: GuidedPPOLoss(  # noqa: E731
-            make_ppo_loss(actor, critic, config), guide, vectors, options.guide)
+    loss = None if guide is None else _guided_loss(guide, find_skill_prior(env, "the guide").embedding, options.guide)
     return EDLLearner(env, reward, actor, critic, source, evaluator, config, skill_ids, loss)
+
+
+def _curriculum_and_guide(options: EDLOptions, learn_config: LearnConfig, maze, layout, graph):
+    """The whole-maze variant's start curriculum (``--start-curriculum``) and stuck-skill guide (``--guide``)."""
+    curriculum = guide = None
+    if options.start_curriculum:
+        total = learn_config.epochs * learn_config.updates_per_epoch
+        curriculum = PathStartCurriculum(graph, maze.start_cells[0], total, share=options.start_curriculum)
+    if options.guide:
+        guide = StuckSkillGuide(graph, layout.num_codes, warmup_batches=learn_config.updates_per_epoch)
+    return curriculum, guide
+
+
+def _guided_loss(guide: StuckSkillGuide, skill_vectors, coef: float):
+    """A ``learn(loss_module=...)`` factory: TorchRL's ClipPPOLoss (the stage's settings) plus the guide's KL."""
+    def factory(actor, critic, config):
+        return GuidedPPOLoss(make_ppo_loss(actor, critic, config), guide, skill_vectors, coef)
+    return factory
 
 
 def _edl_reward(options: EDLOptions, layout, graph: nn.Module | None) -> nn.Module:
