@@ -5,7 +5,7 @@ Measures steps/s (one step = one env advanced by one action) of
   * ``PointMazeEnv.step`` (TorchRL ``EnvBase.step`` around the same physics), and
   * ``PointMazeEnv.rollout(50)`` with a fixed action tensor (reset + 50 steps, TorchRL's loop),
 at several batch sizes; each figure is the median of ``--repeats`` timed repeats.
-The original steps one env at a time in Python (its measured rate is in the README, beside these).
+The original steps one env at a time in Python (its measured rate is in benchmarks/README.md, beside these).
 
     python benchmarks/env_throughput.py [--maze bottleneck] [--repeats 5] [--device cpu]
 """

@@ -1,6 +1,6 @@
 """The paper's figures, one command each, trained from scratch (resumable with the same --out).
 
-    python recipes/paper.py fig3                     # default budget (README: measured time per figure)
+    python recipes/paper.py fig3                     # default budget (docs/results/paper.md: measured time per figure)
     python recipes/paper.py fig3 --epochs 50         # the paper's budget (3 seeds)
     python recipes/paper.py fig6                     # Appendix A, exact: no training
 
