@@ -202,13 +202,6 @@ def _config_classes() -> dict[str, type]:
                                     DiscoverConfig, SMMConfig)}
 
 
-def _flag_for(name: str, config: str) -> Flag:
-    for flag in FLAGS:
-        if flag.name == name and flag.config == config:
-            return flag
-    raise KeyError(f"no flag {name} for {config}")
-
-
 def _field_default(cls: type, field: str) -> Any:
     f = {f.name: f for f in dataclasses.fields(cls)}[field]
     if f.default is not dataclasses.MISSING:

@@ -1,6 +1,8 @@
 """Tests of edl_torchrl.eval: metrics on hand-made data, plots, and skill rollouts."""
 import math
 
+import matplotlib
+import numpy as np
 import pytest
 import torch
 
@@ -96,9 +98,17 @@ def test_state_entropy_uniform_is_near_max(square):
 
 # ------------------------------------------------------------------------------------------------ plots
 def test_skill_colors_follow_the_paper():
-    assert skill_colors(10).shape == (10, 4) and skill_colors(20).shape == (20, 4)
-    assert skill_colors(30).shape == (30, 4)
-    assert not (skill_colors(12)[:10] == skill_colors(10)).all()  # tab20 beyond 10 skills
+    """tab10 up to 10 skills (skill 0 blue, 1 orange, as the paper's figures), tab20 up to 20, then viridis."""
+    ten = skill_colors(10)
+    assert np.allclose(ten[0, :3], [0x1F / 255, 0x77 / 255, 0xB4 / 255]) and np.allclose(ten[1, :3], [1.0, 0x7F / 255, 0x0E / 255])
+    assert np.allclose(skill_colors(4), ten[:4])  # fewer skills: the same first colours
+    twelve = skill_colors(12)
+    assert np.allclose(twelve[0, :3], ten[0, :3]) and np.allclose(twelve[1, :3], [0xAE / 255, 0xC7 / 255, 0xE8 / 255])
+    assert len({tuple(c) for c in skill_colors(20).round(4).tolist()}) == 20  # all distinct
+    thirty = skill_colors(30)
+    assert thirty.shape == (30, 4) and np.allclose(thirty[[0, -1]], matplotlib.colormaps["viridis"]([0.0, 1.0]))
+    with pytest.raises(ValueError, match="num_skills"):
+        skill_colors(0)
 
 
 def test_plots_write_files(tmp_path, square):

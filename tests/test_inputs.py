@@ -53,9 +53,12 @@ def test_one_flag_name_one_meaning():
 
 
 def test_modules_are_named_apart_from_their_functions():
-    for module_name, function in (("edl_torchrl.stages.learning", "learn"), ("edl_torchrl.stages.discovery", "discover")):
-        module = importlib.import_module(module_name)
-        assert inspect.ismodule(module) and callable(getattr(module, function))
+    """The package attribute ``stages.learning`` is the module, not shadowed by an exported function."""
+    stages = importlib.import_module("edl_torchrl.stages")
+    for module_name, function in (("learning", "learn"), ("discovery", "discover")):
+        assert inspect.ismodule(getattr(stages, module_name)), f"edl_torchrl.stages.{module_name} is not a module"
+        assert callable(getattr(stages, function)) and getattr(stages, function) is getattr(
+            getattr(stages, module_name), function)
     import edl_torchrl.stages.learning as learning  # noqa: PLC0415 - the binding the issue reported
 
     assert inspect.ismodule(learning)

@@ -15,9 +15,19 @@ def test_ci_runs_the_readme_test_command_verbatim() -> None:
 
 
 def test_readme_runs_the_main_recipe() -> None:
+    """The README's first command installs the package and runs the main job with its defaults, which are
+    EDL+SR on the bottleneck maze at the paper's budget, written where the README says."""
+    from edl_torchrl.cli import recipe_parser
+
     readme = (ROOT / "README.md").read_text()
-    assert "python recipes/edl_bottleneck.py" in readme
-    assert (ROOT / "recipes" / "edl_bottleneck.py").exists()
+    commands = [line for line in readme.splitlines() if line.startswith("python3 -m venv .venv")]
+    assert commands[0] == ("python3 -m venv .venv && . .venv/bin/activate && pip install -q -c constraints.txt -e . "
+                           "&& python recipes/edl_bottleneck.py")
+    defaults = recipe_parser("edl_bottleneck").parse_args([])
+    assert (defaults.maze, defaults.reward, defaults.explore) == ("bottleneck", "sr", "oracle")
+    assert (defaults.epochs, defaults.updates_per_epoch, defaults.batch_episodes) == (50, 50, 50)
+    assert "runs/edl_bottleneck_s0" in readme
+    assert 'default_out=f"runs/edl_bottleneck_s{args.seed}"' in (ROOT / "recipes" / "edl_bottleneck.py").read_text()
 
 
 def test_readme_library_example_runs(tmp_path) -> None:

@@ -140,9 +140,3 @@ class BetaConcentrations(nn.Module):
 
     def extra_repr(self) -> str:
         return f"offset={self.offset}"
-
-
-def _beta_std_at(concentration: float, low: float = -0.95, high: float = 0.95) -> float:
-    """Std of a symmetric ScaledBeta(c, c) (used in tests/docs: c ≈ 1.743 gives ≈ 0.45)."""
-    var_unit = 1.0 / (4 * (2 * concentration + 1))
-    return math.sqrt(var_unit) * (high - low)

@@ -8,8 +8,6 @@ updater=MyUpdater(...))`` or ``learn(..., updater=...)``).
 from __future__ import annotations
 
 import dataclasses
-import math
-import time
 from collections.abc import Callable, Mapping
 from typing import Any, Protocol, runtime_checkable
 
@@ -471,15 +469,3 @@ def steps_per_update(parts: LearnComponents, config) -> int:
     if parts.model_trainer is not None and config.two_batch and per_update == config.frames_per_batch:
         per_update *= 2  # batch A comes from a second collection
     return per_update
-
-
-def wall_clock(start: float) -> float:
-    return time.perf_counter() - start
-
-
-def finite_or_nan(value: Any) -> float:
-    try:
-        value = float(value)
-    except (TypeError, ValueError):
-        return math.nan
-    return value

@@ -106,7 +106,7 @@ class LearnConfig:
         eval_rollouts_per_skill: stochastic rollouts per skill (20, Appendix D).
         eval_start_state: None = the env's start rule (reference eval), "center", or a position [2].
         checkpoint_every: checkpoint every this many epochs (1); 0 disables.
-        resume: continue from ``run_dir/checkpoints/last.pt`` when it exists.
+        resume: continue from ``run_dir/checkpoint.pt`` when it exists.
         seed: seeds torch's global RNG (policy sampling), the env (``env.set_seed``) and the stage's minibatch
             generator; a :class:`~edl_torchrl.transforms.SkillPrior` keeps the seed it was built with.
         progress: show a progress line on stderr.
