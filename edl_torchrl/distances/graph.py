@@ -100,14 +100,15 @@ class ExploredGraphDistance(nn.Module):
         anchors: nodes a query state may join the graph through.
         step_limit: the largest action per axis (the env's 0.95).
         fingerprint: content hash of the states the graph was built from (:func:`states_fingerprint`).
+        maze_name: the maze it was built for (default ``maze.name``; a loaded graph keeps its own).
     """
 
     def __init__(self, nodes: Tensor, table: Tensor, maze: Maze, goals: Tensor | None = None, *, anchors: int = 8,
-                 step_limit: float = 0.95, fingerprint: str = ""):
+                 step_limit: float = 0.95, fingerprint: str = "", maze_name: str | None = None):
         super().__init__()
         if nodes.ndim != 2 or table.shape != (nodes.shape[0], nodes.shape[0]):
             raise ValueError(f"nodes [M, 2] and table [M, M] expected, got {tuple(nodes.shape)}, {tuple(table.shape)}")
-        self.maze_name, self.fingerprint = maze.name, fingerprint
+        self.maze_name, self.fingerprint = maze.name if maze_name is None else maze_name, fingerprint
         self.anchors, self.step_limit = min(int(anchors), nodes.shape[0]), float(step_limit)
         self._mazes = {maze.device: maze}
         self.register_buffer("nodes", nodes.float().clone())
@@ -196,13 +197,16 @@ class ExploredGraphDistance(nn.Module):
         return d if strict else torch.where(torch.isfinite(d), d, self.far)
 
     # ------------------------------------------------------------------ checks
-    def check_built_for(self, maze: Maze, states: Tensor | None = None) -> None:
-        """Refuse (ValueError) when this distance was built for another maze or another explored set."""
+    def check_built_for(self, maze: Maze, states: Tensor | None = None, goals: Tensor | None = None) -> None:
+        """Refuse (ValueError) when this distance was built for another maze, explored set or goal table."""
         if maze.name != self.maze_name:
             raise ValueError(f"this graph distance was built for maze {self.maze_name!r}, not {maze.name!r}")
         if states is not None and states_fingerprint(states.reshape(-1, 2)) != self.fingerprint:
             raise ValueError("this graph distance was built from another set of explored states "
                              f"(fingerprint {self.fingerprint}, these states {states_fingerprint(states)})")
+        if goals is not None and (goals.shape != self.goals.shape
+                                  or not torch.allclose(goals.to(self.goals), self.goals)):
+            raise ValueError("this graph distance was built for other goals than these")
 
     def check_reachable(self, starts: Tensor, goal_ids: list[int] | None = None) -> None:
         """Raise :class:`DisconnectedGoalError` naming every goal (id and position) that the graph does not
@@ -238,13 +242,13 @@ class ExploredGraphDistance(nn.Module):
                 "connected_share": float(torch.isfinite(self.table).float().mean())}
 
     @classmethod
-    def load(cls, path: str | Path, maze: Maze, states: Tensor | None = None) -> "ExploredGraphDistance":
-        """Load a saved distance, refusing one built for another maze (or, given ``states``, other states)."""
+    def load(cls, path: str | Path, maze: Maze, states: Tensor | None = None,
+             goals: Tensor | None = None) -> "ExploredGraphDistance":
+        """Load a saved distance, refusing one built for another maze (or, given them, other states or goals)."""
         path = Path(path)
         meta = json.loads((path / "graph_distance.json").read_text())
         state = torch.load(path / "graph_distance.pt", map_location=maze.device, weights_only=True)
         distance = cls(state["nodes"], state["table"], maze, state["goals"], anchors=meta["anchors"],
-                       step_limit=meta["step_limit"], fingerprint=meta["fingerprint"])
-        distance.maze_name = meta["maze"]
-        distance.check_built_for(maze, states)
+                       step_limit=meta["step_limit"], fingerprint=meta["fingerprint"], maze_name=meta["maze"])
+        distance.check_built_for(maze, states, goals)
         return distance

@@ -124,7 +124,7 @@ class GuidedPPOLoss(LossModule):
 
     def _kl(self, td: TensorDictBase, guides: Tensor, rows: Tensor) -> Tensor:
         actor = self.ppo.actor_network
-        own = td[rows].select(*actor.in_keys).clone()
+        own = td[rows].select(*actor.in_keys)  # boolean indexing copies
         guided = own.clone()
         guided.set(self.skill_key, self.skill_vectors[guides[rows]])
         with torch.no_grad():

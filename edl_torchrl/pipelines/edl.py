@@ -105,10 +105,9 @@ def state_distance(options: EDLOptions, maze, runner: StageRunner, run: RunOptio
         distance.save(runner.run / "distance")
         return distance
 
-    distance = runner.stage("distance", build, lambda: ExploredGraphDistance.load(runner.run / "distance", maze, states),
+    distance = runner.stage("distance", build,
+                            lambda: ExploredGraphDistance.load(runner.run / "distance", maze, states, centroids),
                             **{"nodes": min(options.graph_nodes, states.shape[0])})
-    if distance.goals.shape != centroids.shape or not torch.allclose(distance.goals.cpu(), centroids.cpu()):
-        raise ValueError(f"{runner.run / 'distance'} was built for other goals than this run's skills")
     starts = maze.sample_start(256, generator=torch.Generator(device=maze.device).manual_seed(run.seed))
     distance.check_reachable(starts, layout.used_codes if options.skill_prior == "used" else None)
     return distance.to(run.device)
