@@ -239,3 +239,70 @@ def test_per_skill_advantage_normalisation_gives_each_skill_zero_mean_unit_std()
     assert torch.allclose(normed[skill_id == 2], torch.zeros(3))  # constant advantage: centred, no blow-up
     whole = normalize_advantage(batch, per_skill=False)
     assert whole.mean().abs() < 1e-5 and not torch.allclose(whole, normed.unsqueeze(-1))
+
+
+def _ppo_batch(seed=0):
+    """A real batch of the square maze with random advantages and value targets (what PPOUpdater reads)."""
+    config = tiny_config(num_envs=8)
+    env, actor, critic = build(config, trains_model=False, seed=seed)
+    with torch.no_grad():
+        batch = env.rollout(10, actor, break_when_any_done=False)
+        critic(batch)
+    gen = torch.Generator().manual_seed(seed)
+    batch.set("advantage", torch.randn(batch.shape + (1,), generator=gen))
+    batch.set("value_target", torch.randn(batch.shape + (1,), generator=gen))
+    return config, actor, critic, batch
+
+
+def _updater(actor, critic, config, **guards):
+    from edl_torchrl.stages import PPOUpdater
+    from edl_torchrl.stages.learn_components import make_ppo_loss
+
+    return PPOUpdater(make_ppo_loss(actor, critic, config), actor, critic, lr=1e-3, eps=1e-8, adam="torch",
+                      epochs=4, minibatches=4, generator=torch.Generator().manual_seed(0), **guards)
+
+
+def test_max_grad_norm_rescales_every_step_and_reports_the_unclipped_norm():
+    config, actor, critic, batch = _ppo_batch()
+    seen = []
+    for limit in (None, 1e-3):
+        updater = _updater(actor, critic, config, max_grad_norm=limit)
+        step = updater.optimizer.step
+        norms = []
+
+        def recording_step(*args, _step=step, _norms=norms, **kwargs):
+            grads = [p.grad for p in updater._params if p.grad is not None]
+            _norms.append(float(torch.linalg.vector_norm(torch.stack([g.norm() for g in grads]))))
+            return _step(*args, **kwargs)
+
+        updater.optimizer.step = recording_step
+        metrics = updater.update(batch.clone())
+        assert metrics["ppo_steps"] == 16
+        assert len(norms) == 16
+        seen.append((norms, float(metrics["grad_norm"])))
+    (free, free_max), (clipped, clipped_max) = seen
+    assert free_max == pytest.approx(max(free), rel=1e-5)  # the largest step's norm, unclipped
+    assert max(clipped) <= 1e-3 * (1 + 1e-4) < min(free)   # every clipped step is at the limit
+    assert clipped_max > 1e-2                               # ... and the metric reports the norm before clipping
+
+
+def test_target_kl_ends_the_update_once_the_policy_has_moved():
+    config, actor, critic, batch = _ppo_batch()
+    # every action was bad: each step lowers the batch's log-probabilities, so TorchRL's estimate
+    # mean(log pi_old - log pi) grows from 0 after the first step
+    batch.set("advantage", -torch.ones_like(batch.get("advantage")))
+    state = {k: v.clone() for k, v in actor.state_dict().items()}
+    loose = _updater(actor, critic, config, target_kl=10.0).update(batch.clone())
+    assert loose["ppo_steps"] == 16
+    actor.load_state_dict(state)
+    # the first minibatch sees the collecting policy itself (KL 0), so one step is taken, then it stops
+    stopped = _updater(actor, critic, config, target_kl=1e-6).update(batch.clone())
+    assert stopped["ppo_steps"] == 1
+    assert stopped["kl_approx"] > 1.5e-6
+
+
+def test_guards_refuse_non_positive_values():
+    with pytest.raises(ValueError, match="max_grad_norm"):
+        LearnConfig(max_grad_norm=0.0)
+    with pytest.raises(ValueError, match="target_kl"):
+        LearnConfig(target_kl=-1.0)

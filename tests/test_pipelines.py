@@ -206,3 +206,14 @@ def test_recipe_scripts_run_as_a_user_runs_them(tmp_path):
     assert done.returncode == 0, done.stderr[-2000:]
     numbers = json.loads((tmp_path / "fig6.json").read_text())
     assert numbers["figure"] == "fig6" and (tmp_path / "fig6.png").stat().st_size > 0
+
+
+def test_a_record_without_a_setting_added_since_as_none_is_the_same_run(tmp_path):
+    from edl_torchrl.stages.runner import StageRunner
+
+    StageRunner(tmp_path / "run", {"LearnConfig": {"lr": 3e-4}})
+    # a field added after the run was recorded, off (None): the run resumes
+    StageRunner(tmp_path / "run", {"LearnConfig": {"lr": 3e-4, "target_kl": None}})
+    # the same field set is another run, named in the message
+    with pytest.raises(RunMismatchError, match=r"LearnConfig.target_kl None -> 0.02"):
+        StageRunner(tmp_path / "run", {"LearnConfig": {"lr": 3e-4, "target_kl": 0.02}})

@@ -230,13 +230,26 @@ class PPOUpdater:
     holds its ``"advantage"`` and ``"value_target"``, one Adam step per minibatch (policy and value share
     the optimiser, as the reference). ``sampler="index"`` draws one permutation per pass over a contiguous
     batch holding only the loss's keys; ``"replay_buffer"`` uses TorchRL's ``ReplayBuffer`` with
-    ``SamplerWithoutReplacement(drop_last=True)``. ``update(batch)`` returns the last minibatch's scalars."""
+    ``SamplerWithoutReplacement(drop_last=True)``. ``update(batch)`` returns the last minibatch's scalars,
+    plus ``grad_norm`` (the largest gradient norm of the update's steps, before any clipping) and
+    ``ppo_steps`` (how many Adam steps it took).
+
+    Two guards against a single destructive update, both off by default (the reference has neither):
+    ``max_grad_norm`` rescales each step's gradient to at most that norm; ``target_kl`` ends the update
+    early, before the step, once a minibatch's approximate KL to the collecting policy exceeds
+    ``1.5 * target_kl`` (the loss must report ``"kl_approx"``, as ``ClipPPOLoss`` does).
+    """
 
     def __init__(self, loss_module: LossModule, actor: nn.Module, critic: nn.Module, *, lr: float, eps: float,
                  adam: str, epochs: int, minibatches: int, generator: torch.Generator, sampler: str = "index",
-                 device=None) -> None:
+                 device=None, max_grad_norm: float | None = None, target_kl: float | None = None) -> None:
+        for name, value in (("max_grad_norm", max_grad_norm), ("target_kl", target_kl)):
+            if value is not None and not value > 0:
+                raise ValueError(f"{name} must be None or > 0, got {value}")
         self.loss_module, self.actor, self.critic = loss_module, actor, critic
         self.epochs, self.minibatches, self.generator, self.sampler, self.device = epochs, minibatches, generator, sampler, device
+        self.max_grad_norm, self.target_kl = max_grad_norm, target_kl
+        self._params = [p for p in loss_module.parameters() if p.requires_grad]
         self.optimizer = make_adam(loss_module.parameters(), lr=lr, eps=eps, form=adam)
         self._keys = None
         self._replay: dict[tuple[int, int], ReplayBuffer] = {}
@@ -248,6 +261,7 @@ class PPOUpdater:
         set_train_mode((self.actor, self.critic), True)
         size = flat.shape[0] // self.minibatches
         replay = self._replay_buffer(flat, size) if self.sampler == "replay_buffer" else None
+        largest, steps, out = torch.zeros((), device=flat.device), 0, None
         for _ in range(self.epochs):
             if replay is not None:
                 minibatches = (replay.sample() for _ in range(self.minibatches))
@@ -255,10 +269,33 @@ class PPOUpdater:
                 minibatches = _minibatches(flat, self.minibatches, self.generator)
             for mb in minibatches:
                 out = self.loss_module(mb)
+                if self._past_target_kl(out):
+                    self.optimizer.zero_grad(set_to_none=True)
+                    return self._metrics(out, largest, steps)
                 _sum_losses(out).backward()
+                largest = torch.maximum(largest, self._clip_gradients())
                 self.optimizer.step()
                 self.optimizer.zero_grad(set_to_none=True)
-        return _scalar_metrics(out)
+                steps += 1
+        return self._metrics(out, largest, steps)
+
+    def _past_target_kl(self, out: TensorDictBase) -> bool:
+        if self.target_kl is None:
+            return False
+        if "kl_approx" not in out.keys():
+            raise KeyError("target_kl needs a loss that reports 'kl_approx' (ClipPPOLoss does)")
+        return bool(out.get("kl_approx") > 1.5 * self.target_kl)
+
+    def _clip_gradients(self) -> torch.Tensor:
+        """The step's total gradient norm; rescales the gradients to ``max_grad_norm`` when that is set."""
+        limit = self.max_grad_norm if self.max_grad_norm is not None else float("inf")
+        return torch.nn.utils.clip_grad_norm_(self._params, limit).detach()
+
+    @staticmethod
+    def _metrics(out: TensorDictBase, largest: torch.Tensor, steps: int) -> dict[str, torch.Tensor]:
+        metrics = _scalar_metrics(out)
+        metrics.update(grad_norm=largest, ppo_steps=torch.tensor(float(steps)))
+        return metrics
 
     def _replay_buffer(self, flat: TensorDictBase, size: int) -> ReplayBuffer:
         """A ReplayBuffer holding exactly this batch (rebuilt when the batch or minibatch size changes)."""
@@ -403,7 +440,8 @@ class LearnComponents:
             minibatches=config.model_minibatches, generator=generator)
         updater = PPOUpdater(loss_module, actor, critic, lr=config.lr, eps=config.adam_eps, adam=config.adam,
                              epochs=config.ppo_epochs, minibatches=config.num_minibatches, generator=generator,
-                             sampler=config.minibatch_sampler, device=device)
+                             sampler=config.minibatch_sampler, device=device, max_grad_norm=config.max_grad_norm,
+                             target_kl=config.target_kl)
         advantage = AdvantageEstimator(
             critic, gamma=config.gamma, gae_lambda=config.gae_lambda, final_bootstrap=config.final_bootstrap,
             normalize=config.normalize_advantage, per_skill=config.normalize_advantage_per_skill,

@@ -89,6 +89,10 @@ class LearnConfig:
         entropy_coeff: weight of the entropy bonus, per action dim (0.025, see module doc).
         clip_epsilon: PPO clip (0.2, the reference default).
         critic_coeff: value-loss weight (0.5 x mean squared error).
+        max_grad_norm: rescale each PPO step's gradient to at most this norm (None: the reference's unclipped
+            steps).
+        target_kl: end a batch's PPO passes early once a minibatch's approximate KL exceeds 1.5 x this
+            (None: the reference's fixed number of passes).
         normalize_advantage: normalise advantages once per batch (population std + 1e-8).
         normalize_advantage_per_skill: normalise within each skill's transitions instead (not in the
             reference; an ablation: with one scale for the batch, skills with large returns dominate it).
@@ -126,6 +130,8 @@ class LearnConfig:
     entropy_coeff: float = 0.025
     clip_epsilon: float = 0.2
     critic_coeff: float = 0.5
+    max_grad_norm: float | None = None
+    target_kl: float | None = None
     normalize_advantage: bool = True
     normalize_advantage_per_skill: bool = False
     final_bootstrap: str = "task_goal"
@@ -164,6 +170,10 @@ class LearnConfig:
             raise ValueError(f"adam must be one of {ADAM_FORMS}, got {self.adam!r}")
         if not 0.0 <= self.gamma <= 1.0 or not 0.0 <= self.gae_lambda <= 1.0:
             raise ValueError(f"gamma and gae_lambda must lie in [0, 1], got {self.gamma}, {self.gae_lambda}")
+        for name in ("max_grad_norm", "target_kl"):
+            value = getattr(self, name)
+            if value is not None and (isinstance(value, bool) or not value > 0):
+                raise ValueError(f"LearnConfig.{name} must be None or > 0, got {value!r}")
         if self.lr <= 0 or self.model_lr <= 0 or self.adam_eps <= 0 or self.model_adam_eps <= 0:
             raise ValueError("learning rates and Adam eps must be positive")
 

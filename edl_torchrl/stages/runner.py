@@ -39,9 +39,10 @@ class StageRunner:
         path = Path(path)
         settings = to_jsonable(dict(settings))
         recorded = self._recorded(path)
-        if recorded is not None and recorded != settings:
+        # a setting absent from an older record and None now (a field added since, off) is the same run
+        changes = "; ".join(_differences(recorded, settings)) if recorded is not None else ""
+        if changes:
             if not force_new:
-                changes = "; ".join(_differences(recorded, settings))
                 raise RunMismatchError(f"{path} holds a run of other settings ({changes}): pass --force-new to "
                                        "start over there, or choose another --out")
             shutil.rmtree(path)
