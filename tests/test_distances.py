@@ -103,6 +103,36 @@ def test_potential_shaping_adds_the_distance_decrease():
         PotentialShaping(base, EuclideanDistance(goals), weight=0.0)
 
 
+def test_potential_shaping_on_whole_episodes_queries_each_state_once():
+    from torchrl.envs import TransformedEnv
+
+    from edl_torchrl.envs import PointMazeEnv
+    from edl_torchrl.transforms import SkillPrior
+
+    goals = torch.tensor([[0.0, 0.0], [3.0, 4.0], [-2.0, 1.0]])
+    env = TransformedEnv(PointMazeEnv("square", num_envs=4, max_steps=6, seed=0), SkillPrior(3, seed=0))
+    episodes = env.rollout(6, break_when_any_done=False)  # [4, 6]: step t+1 starts where step t ended
+
+    class Counting(EuclideanDistance):
+        queried = 0
+
+        def to_goal(self, states, goal_id):
+            Counting.queried += states.shape[:-1].numel()
+            return super().to_goal(states, goal_id)
+
+    shaped = PotentialShaping(EDLSiblingRivalryReward(goals), Counting(goals), weight=1.0, gamma=0.9)
+    chained = shaped.potential_difference(episodes)
+    assert Counting.queried == 4 * 7  # T + 1 states per episode
+    Counting.queried = 0
+    loose = shaped.potential_difference(episodes.reshape(-1))  # transitions out of their episodes
+    assert Counting.queried == 2 * 4 * 6
+    assert chained.reshape(-1).tolist() == pytest.approx(loose.reshape(-1).tolist())
+    # a batch whose steps do not chain (shuffled in time) takes the per-transition path, and agrees with it
+    shuffled = episodes[:, torch.tensor([3, 0, 5, 1, 4, 2])]
+    assert shaped.potential_difference(shuffled).reshape(-1).tolist() == pytest.approx(
+        shaped.potential_difference(shuffled.reshape(-1)).reshape(-1).tolist())
+
+
 def test_sr_terminal_term_with_a_distance(graph):
     distance, _ = graph
     # a final state just below the start room's top wall; the goal just above it; the anti-goal at the start
@@ -315,3 +345,20 @@ def test_guided_ppo_loss_pulls_only_the_stuck_skill(graph):
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in actor.parameters())
     with pytest.raises(ValueError, match="positive"):
         GuidedPPOLoss(make_ppo_loss(actor, critic, LearnConfig()), guide, torch.eye(3), coef=0.0)
+
+
+def test_potential_shaping_with_the_graph_agrees_on_episodes_and_transitions(graph):
+    from torchrl.envs import TransformedEnv
+
+    from edl_torchrl.envs import PointMazeEnv
+    from edl_torchrl.transforms import SkillPrior
+
+    distance, _ = graph
+    env = TransformedEnv(PointMazeEnv("bottleneck", num_envs=3, max_steps=8, seed=1),
+                         SkillPrior(len(BOTTLENECK_GOALS), seed=1))
+    episodes = env.rollout(8, break_when_any_done=False)
+    shaped = PotentialShaping(EDLSiblingRivalryReward(BOTTLENECK_GOALS), distance, weight=1.0)
+    chained = shaped.potential_difference(episodes)
+    assert chained.shape == (3, 8, 1)
+    assert chained.reshape(-1).tolist() == pytest.approx(
+        shaped.potential_difference(episodes.reshape(-1)).reshape(-1).tolist(), abs=1e-5)

@@ -7,6 +7,7 @@ episode's shaping sums to ``d(s_0, c_z) - d(s_T, c_z)``.
 """
 from __future__ import annotations
 
+import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torch import Tensor, nn
@@ -47,10 +48,20 @@ class PotentialShaping(nn.Module):
         return self.base.num_skills
 
     def potential_difference(self, td: TensorDictBase) -> Tensor:
-        """``d(s, c_z) - gamma * d(s', c_z)`` ``[*B, 1]``."""
+        """``d(s, c_z) - gamma * d(s', c_z)`` ``[*B, 1]``.
+
+        On a batch of whole episodes (``[..., T]`` whose step t+1 starts where step t ended, as the Learn
+        stage's batches), each state's distance is computed once: T + 1 queries per episode instead of 2T.
+        """
         skill = td.get(self.skill_id_key)
-        before = self.state_distance.to_goal(td.get(self.observation_key), skill)
-        after = self.state_distance.to_goal(td.get(self.next_observation_key), skill)
+        obs, next_obs = td.get(self.observation_key), td.get(self.next_observation_key)
+        if _chained(obs, next_obs, skill):
+            states = torch.cat([obs[..., :1, :], next_obs], dim=-2)
+            distances = self.state_distance.to_goal(states, torch.cat([skill[..., :1], skill], dim=-1))
+            before, after = distances[..., :-1], distances[..., 1:]
+        else:
+            before = self.state_distance.to_goal(obs, skill)
+            after = self.state_distance.to_goal(next_obs, skill)
         return (before - self.gamma * after).unsqueeze(-1)
 
     def forward(self, td: TensorDictBase) -> Tensor:
@@ -58,3 +69,11 @@ class PotentialShaping(nn.Module):
 
     def extra_repr(self) -> str:
         return f"weight={self.weight}, gamma={self.gamma}"
+
+
+def _chained(obs: Tensor, next_obs: Tensor, skill: Tensor) -> bool:
+    """True when ``obs`` ``[..., T, D]`` are episodes along their second-last dim: every step after the first
+    starts at the previous step's next state, with the same skill."""
+    if obs.ndim < 3 or obs.shape[-2] < 2 or skill.shape != obs.shape[:-1]:
+        return False
+    return bool(torch.equal(obs[..., 1:, :], next_obs[..., :-1, :]) and torch.equal(skill[..., 1:], skill[..., :-1]))
