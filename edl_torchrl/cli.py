@@ -167,6 +167,8 @@ FLAGS: list[Flag] = [
        "after it (torch)", _choices("edl_torchrl.optim", "ADAM_FORMS")),
     _F("LearnConfig", "max_grad_norm", "--max-grad-norm", "rescale each PPO step's gradient to at most this norm "
        "(unset: unclipped, the original)", minimum=0),
+    _F("LearnConfig", "max_importance_ratio", "--max-importance-ratio", "cap of each sample's ratio pi / pi_old in "
+       "PPO's surrogate (unset: uncapped, the original)", minimum=0),
     _F("LearnConfig", "target_kl", "--target-kl", "end a batch's PPO passes once a minibatch's approximate KL "
        "exceeds 1.5 x this (unset: all passes, the original)", minimum=0),
     _F("LearnConfig", "normalize_advantage_per_skill", "--advantage-per-skill", "normalise advantages within each "

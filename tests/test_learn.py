@@ -306,3 +306,23 @@ def test_guards_refuse_non_positive_values():
         LearnConfig(max_grad_norm=0.0)
     with pytest.raises(ValueError, match="target_kl"):
         LearnConfig(target_kl=-1.0)
+
+
+def test_max_importance_ratio_bounds_the_push_of_a_sample_whose_ratio_has_grown():
+    from edl_torchrl.stages.learn_components import make_ppo_loss
+
+    config, actor, critic, batch = _ppo_batch()
+    flat = batch.reshape(-1)[:8].clone()
+    # the policy now makes these actions e^5 times likelier than when they were collected, and they were bad
+    flat.set("action_log_prob", flat.get("action_log_prob") - 5.0)
+    flat.set("advantage", -torch.ones_like(flat.get("advantage")))
+    pushes = []
+    for cap in (None, 3.0):
+        actor.zero_grad()
+        loss = make_ppo_loss(actor, critic, LearnConfig(max_importance_ratio=cap))
+        loss(flat)["loss_objective"].backward()
+        pushes.append(torch.linalg.vector_norm(torch.stack([p.grad.norm() for p in actor.parameters()
+                                                            if p.grad is not None])))
+    uncapped, capped = pushes
+    # each sample's weight falls from its ratio (e^5, about 148) to the cap (3)
+    assert float(capped / uncapped) == pytest.approx(3.0 / math.exp(5.0), rel=1e-3)

@@ -206,10 +206,14 @@ def normalize_advantage(batch: TensorDictBase, per_skill: bool) -> torch.Tensor:
 # ---------------------------------------------------------------------------------------------- PPO
 def make_ppo_loss(actor: nn.Module, critic: nn.Module, config, *, action_dim: int = 2) -> LossModule:
     """``ClipPPOLoss`` with the reference's settings (docs/reference.md §5): clip 0.2, l2 critic x 0.5, the
-    entropy bonus per action dim; ``normalize_advantage=False`` (the stage normalises once per batch)."""
+    entropy bonus per action dim; ``normalize_advantage=False`` (the stage normalises once per batch).
+    ``config.max_importance_ratio`` (None in the reference) caps each sample's ratio pi / pi_old in the surrogate
+    at that value, TorchRL's own option: a sample whose probability has grown far under a negative advantage
+    then pushes with a bounded weight instead of its ratio."""
     return ClipPPOLoss(actor, critic, clip_epsilon=config.clip_epsilon, entropy_coeff=config.entropy_coeff / action_dim,
                        critic_coeff=config.critic_coeff, loss_critic_type="l2", normalize_advantage=False,
-                       functional=False, log_explained_variance=False)
+                       functional=False, log_explained_variance=False,
+                       max_importance_ratio=config.max_importance_ratio)
 
 
 def _loss_keys(loss_module: LossModule, batch: TensorDictBase) -> list:

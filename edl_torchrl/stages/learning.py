@@ -91,6 +91,8 @@ class LearnConfig:
         critic_coeff: value-loss weight (0.5 x mean squared error).
         max_grad_norm: rescale each PPO step's gradient to at most this norm (None: the reference's unclipped
             steps).
+        max_importance_ratio: cap of each sample's ratio pi / pi_old in the surrogate (TorchRL's
+            ``ClipPPOLoss(max_importance_ratio=)``; None: uncapped, the reference).
         target_kl: end a batch's PPO passes early once a minibatch's approximate KL exceeds 1.5 x this
             (None: the reference's fixed number of passes).
         normalize_advantage: normalise advantages once per batch (population std + 1e-8).
@@ -131,6 +133,7 @@ class LearnConfig:
     clip_epsilon: float = 0.2
     critic_coeff: float = 0.5
     max_grad_norm: float | None = None
+    max_importance_ratio: float | None = None
     target_kl: float | None = None
     normalize_advantage: bool = True
     normalize_advantage_per_skill: bool = False
@@ -170,7 +173,7 @@ class LearnConfig:
             raise ValueError(f"adam must be one of {ADAM_FORMS}, got {self.adam!r}")
         if not 0.0 <= self.gamma <= 1.0 or not 0.0 <= self.gae_lambda <= 1.0:
             raise ValueError(f"gamma and gae_lambda must lie in [0, 1], got {self.gamma}, {self.gae_lambda}")
-        for name in ("max_grad_norm", "target_kl"):
+        for name in ("max_grad_norm", "max_importance_ratio", "target_kl"):
             value = getattr(self, name)
             if value is not None and (isinstance(value, bool) or not value > 0):
                 raise ValueError(f"LearnConfig.{name} must be None or > 0, got {value!r}")
