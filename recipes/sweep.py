@@ -45,6 +45,9 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
                                 "are pooled (their seeds must differ)")
     summarize.add_argument("--epochs", type=int, nargs="*", default=[], help="also tabulate per-epoch metrics here")
     summarize.add_argument("--curves", nargs="*", default=None, help="per-epoch metrics to draw (default: the main ones)")
+    summarize.add_argument("--window", type=int, nargs=2, default=None, metavar=("FIRST", "LAST"),
+                           help="also tabulate each per-epoch metric's minimum and mean over these epochs (whether a "
+                                "result held)")
     extra = []
     if "--" in argv:
         extra = argv[argv.index("--") + 1:]
@@ -64,12 +67,13 @@ def main(argv: list[str] | None = None) -> None:
                             gpus_per_trial=args.gpus_per_trial)
             print(f"sweep: summary in {summarize_sweep(out, epochs=args.epochs_in_summary)}")
         elif len(args.directories) == 1 and args.out is None:
-            print(summarize_sweep(args.directories[0], epochs=args.epochs, curves=args.curves).read_text())
+            print(summarize_sweep(args.directories[0], epochs=args.epochs, curves=args.curves,
+                                  window=args.window).read_text())
         else:
             if args.out is None:
                 raise SweepError("summarizing several sweeps needs --out DIR")
             print(summarize_sweeps(args.directories, args.out, epochs=args.epochs, curves=args.curves,
-                                   labels=args.labels).read_text())
+                                   labels=args.labels, window=args.window).read_text())
     except SweepError as err:
         sys.exit(f"sweep: {err}")
 

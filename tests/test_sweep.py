@@ -170,3 +170,15 @@ def test_paired_differences_of_several_sweeps_are_taken_at_the_same_grid_point(t
     assert header == ("| metric | compiled: maze=square − eager: maze=square | "
                       "compiled: maze=tree − eager: maze=tree |")  # each maze against its own baseline
     assert "| cell_coverage @ epoch 2 | +0.01 [+0.01, +0.01] (3) ** | -0.03 [-0.03, -0.03] (3) ** |" in paired
+
+
+def test_a_window_tabulates_whether_a_result_held(tmp_path):
+    # seed 0 learns and keeps it; seed 1 learns, then forgets at epoch 4; seed 2 stopped after 3 epochs
+    curves = {0: [0.2, 0.9, 0.9, 0.9], 1: [0.3, 0.9, 0.9, 0.1], 2: [0.2, 0.8, 0.8]}
+    _fake_sweep(tmp_path / "s", [0, 1, 2], curves)
+    summary = summarize_sweeps([tmp_path / "s"], tmp_path / "out", epochs=[4], window=(2, 4)).read_text()
+    assert "| cell_coverage @ epoch 4 | 0.5 [" in summary
+    assert "| cell_coverage min over epochs 2–4 | 0.5 [0.1, 0.9] (2) |" in summary      # seed 2 did not reach 4
+    assert "| cell_coverage mean over epochs 2–4 | 0.767 [0.633, 0.9] (2) |" in summary
+    with pytest.raises(SweepError, match="FIRST LAST"):
+        summarize_sweeps([tmp_path / "s"], tmp_path / "x", window=(3, 2))

@@ -100,6 +100,17 @@ class SettingResults:
                 out[seed] = float(values[epoch - 1])
         return out
 
+    def window_values(self, key: str, first: int, last: int, reduce: str) -> dict[int, float]:
+        """``{seed: value}``: the ``"min"`` or ``"mean"`` of the per-epoch scalar ``key`` over epochs ``first`` to
+        ``last`` (1-based, inclusive), for every seed that reached ``last``. The minimum over late epochs says
+        whether a result held (skills that learn and then forget), where one epoch's value cannot."""
+        out = {}
+        for seed, curve in zip(self.seeds, self.curves):
+            values = (curve.get(key) or [])[first - 1:last]
+            if len(values) == last - first + 1 and all(isinstance(v, (int, float)) for v in values):
+                out[seed] = float(min(values) if reduce == "min" else sum(values) / len(values))
+        return out
+
     def final_values(self, key: str) -> list[float]:
         return list(self.seed_values(key).values())
 
@@ -157,14 +168,21 @@ def _fmt(mean: float, low: float, high: float, n: int) -> str:
     return f"{mean:.3g} [{low:.3g}, {high:.3g}] ({n})"
 
 
-def _metric_rows(settings: list[SettingResults], epochs: Sequence[int]) -> list[tuple[str, list[dict[int, float]]]]:
-    """(metric name, per-setting ``{seed: value}``) for final scalars and per-epoch scalars at ``epochs``."""
+def _metric_rows(settings: list[SettingResults], epochs: Sequence[int],
+                 window: tuple[int, int] | None = None) -> list[tuple[str, list[dict[int, float]]]]:
+    """(metric name, per-setting ``{seed: value}``) for final scalars, per-epoch scalars at ``epochs`` and their
+    minimum and mean over the epochs of ``window``."""
     finals = sorted({k for s in settings for f in s.finals for k in f})
     rows = [(k, [s.seed_values(k) for s in settings]) for k in finals]
     curve_keys = sorted({k for s in settings for c in s.curves for k, v in c.items()
                          if k not in SKIPPED and not k.startswith("time_") and v and isinstance(v[0], (int, float))})
     for epoch in epochs:
         rows += [(f"{k} @ epoch {epoch}", [s.seed_values(k, epoch) for s in settings]) for k in curve_keys]
+    if window is not None:
+        first, last = window
+        for reduce in ("min", "mean"):
+            rows += [(f"{k} {reduce} over epochs {first}–{last}",
+                      [s.window_values(k, first, last, reduce) for s in settings]) for k in curve_keys]
     return [(name, values) for name, values in rows if any(v for v in values)]
 
 
@@ -185,20 +203,22 @@ def _per_skill_rows(settings: list[SettingResults], epochs: Sequence[int]) -> li
 
 
 def summarize_sweep(directory: str | os.PathLike, epochs: Sequence[int] = (), max_curves: int = 9,
-                    curves: Sequence[str] | None = None) -> Path:
+                    curves: Sequence[str] | None = None, window: tuple[int, int] | None = None) -> Path:
     """Write ``summary.md``, ``summary.csv``, ``curves.png`` and (with per-skill curves) ``skills.png`` into
     the sweep ``directory``; returns the path of ``summary.md``. ``epochs`` adds per-epoch metrics at those
-    epochs (1-based)."""
-    return summarize_sweeps([directory], directory, epochs=epochs, max_curves=max_curves, curves=curves)
+    epochs (1-based); ``window = (first, last)`` each per-epoch metric's minimum and mean over those epochs."""
+    return summarize_sweeps([directory], directory, epochs=epochs, max_curves=max_curves, curves=curves, window=window)
 
 
 def summarize_sweeps(directories: Sequence[str | os.PathLike], out: str | os.PathLike, epochs: Sequence[int] = (),
                      max_curves: int = 9, curves: Sequence[str] | None = None,
-                     labels: Sequence[str] | None = None) -> Path:
+                     labels: Sequence[str] | None = None, window: tuple[int, int] | None = None) -> Path:
     """One summary of several sweeps side by side (e.g. the same recipe on two layouts), written into ``out``;
     each setting is labelled ``<label>: <setting>`` (labels default to the directories' names). Sweeps given
     the same label are pooled: a setting they share gets the seeds of both (which must differ)."""
     directories = [Path(d) for d in directories]
+    if window is not None and not 1 <= window[0] <= window[1]:
+        raise SweepError(f"a window is FIRST LAST with 1 <= FIRST <= LAST, got {window[0]} {window[1]}")
     if labels is not None and len(labels) != len(directories):
         raise SweepError(f"{len(labels)} labels for {len(directories)} sweep directories")
     by_label: dict[str, SettingResults] = {}
@@ -220,7 +240,7 @@ def summarize_sweeps(directories: Sequence[str | os.PathLike], out: str | os.Pat
         raise SweepError(f"no finished trial in {', '.join(map(str, directories))} yet")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    lines, table = _summary_lines(settings, epochs, heading, missing)
+    lines, table = _summary_lines(settings, epochs, heading, missing, window)
     (out / "summary.md").write_text("\n".join(lines) + "\n")
     with open(out / "summary.csv", "w", newline="") as f:
         writer = csv.writer(f)
@@ -232,9 +252,9 @@ def summarize_sweeps(directories: Sequence[str | os.PathLike], out: str | os.Pat
 
 
 def _summary_lines(settings: list[SettingResults], epochs: Sequence[int], heading: list[str],
-                   missing: list[str]) -> tuple[list[str], list[tuple]]:
+                   missing: list[str], window: tuple[int, int] | None = None) -> tuple[list[str], list[tuple]]:
     """The markdown lines of a summary and its CSV rows."""
-    rows = _metric_rows(settings, epochs)
+    rows = _metric_rows(settings, epochs, window)
     title = "Sweep summary" if len(heading) == 1 else f"Summary of {len(heading)} sweeps"
     lines = [f"# {title}", "", *[f"- {h}" for h in heading], "",
              "Cells: mean over seeds [95 % bootstrap CI] (n seeds).", ""]
