@@ -171,6 +171,9 @@ FLAGS: list[Flag] = [
        "PPO's surrogate (unset: uncapped, the original)", minimum=0),
     _F("LearnConfig", "target_kl", "--target-kl", "end a batch's PPO passes once a minibatch's approximate KL "
        "exceeds 1.5 x this (unset: all passes, the original)", minimum=0),
+    _F("LearnConfig", "compile", "--compile-ppo", "the PPO loss, forward and backward, through torch.compile (needs "
+       "a C++ compiler; compiles at the first update, falls back to eager with one line where it cannot)",
+       switch=True),
     _F("LearnConfig", "normalize_advantage_per_skill", "--advantage-per-skill", "normalise advantages within each "
        "skill instead of over the batch (an ablation)", switch=True),
     # Discover stage (DiscoverConfig)

@@ -326,3 +326,23 @@ def test_max_importance_ratio_bounds_the_push_of_a_sample_whose_ratio_has_grown(
     uncapped, capped = pushes
     # each sample's weight falls from its ratio (e^5, about 148) to the cap (3)
     assert float(capped / uncapped) == pytest.approx(3.0 / math.exp(5.0), rel=1e-3)
+
+
+def test_compiled_ppo_loss_updates_as_eager_does():
+    import copy
+
+    config, actor, critic, batch = _ppo_batch()
+    runs = []
+    for compiled in (False, True):
+        a, c = copy.deepcopy(actor), copy.deepcopy(critic)
+        updater = _updater(a, c, config, compile=compiled)
+        metrics = [updater.update(batch.clone()) for _ in range(2)]  # 32 steps
+        runs.append((a, c, metrics[-1]))
+    (eager_actor, eager_critic, eager), (comp_actor, comp_critic, comp) = runs
+    for p, q in zip([*eager_actor.parameters(), *eager_critic.parameters()],
+                    [*comp_actor.parameters(), *comp_critic.parameters()]):
+        torch.testing.assert_close(q, p, rtol=1e-4, atol=1e-5)
+    moved = max(float((p - q).detach().abs().max()) for p, q in zip(eager_actor.parameters(), actor.parameters()))
+    assert moved > 1e-3  # the updates did move the policy
+    for key in ("loss_objective", "loss_critic", "entropy", "kl_approx"):
+        assert float(comp[key]) == pytest.approx(float(eager[key]), rel=1e-3, abs=1e-5), key

@@ -8,6 +8,8 @@ updater=MyUpdater(...))`` or ``learn(..., updater=...)``).
 from __future__ import annotations
 
 import dataclasses
+import sys
+import time
 from collections.abc import Callable, Mapping
 from typing import Any, Protocol, runtime_checkable
 
@@ -24,7 +26,7 @@ from torchrl.objectives.value import GAE
 from edl_torchrl.optim import make_adam
 from edl_torchrl.transforms import IntrinsicReward
 
-__all__ = ["BatchSource", "CollectorSource", "RewardModelTrainer", "AdvantageEstimator", "PPOUpdater",
+__all__ = ["BatchSource", "CollectorSource", "CompiledLoss", "RewardModelTrainer", "AdvantageEstimator", "PPOUpdater",
            "EpochRecorder", "LearnComponents", "make_ppo_loss", "sample_task_goals"]
 
 #: Loss outputs renamed in the per-epoch metrics (the reward model's metrics next to PPO's).
@@ -242,11 +244,15 @@ class PPOUpdater:
     ``max_grad_norm`` rescales each step's gradient to at most that norm; ``target_kl`` ends the update
     early, before the step, once a minibatch's approximate KL to the collecting policy exceeds
     ``1.5 * target_kl`` (the loss must report ``"kl_approx"``, as ``ClipPPOLoss`` does).
+
+    ``compile=True`` runs the loss's forward (and, through AOTAutograd, its backward) through
+    ``torch.compile`` (:class:`CompiledLoss`); the optimiser step and the guards stay eager.
     """
 
     def __init__(self, loss_module: LossModule, actor: nn.Module, critic: nn.Module, *, lr: float, eps: float,
                  adam: str, epochs: int, minibatches: int, generator: torch.Generator, sampler: str = "index",
-                 device=None, max_grad_norm: float | None = None, target_kl: float | None = None) -> None:
+                 device=None, max_grad_norm: float | None = None, target_kl: float | None = None,
+                 compile: bool = False) -> None:
         for name, value in (("max_grad_norm", max_grad_norm), ("target_kl", target_kl)):
             if value is not None and not value > 0:
                 raise ValueError(f"{name} must be None or > 0, got {value}")
@@ -254,6 +260,7 @@ class PPOUpdater:
         self.epochs, self.minibatches, self.generator, self.sampler, self.device = epochs, minibatches, generator, sampler, device
         self.max_grad_norm, self.target_kl = max_grad_norm, target_kl
         self._params = [p for p in loss_module.parameters() if p.requires_grad]
+        self._forward = CompiledLoss(loss_module) if compile else loss_module
         self.optimizer = make_adam(loss_module.parameters(), lr=lr, eps=eps, form=adam)
         self._keys = None
         self._replay: dict[tuple[int, int], ReplayBuffer] = {}
@@ -272,7 +279,7 @@ class PPOUpdater:
             else:
                 minibatches = _minibatches(flat, self.minibatches, self.generator)
             for mb in minibatches:
-                out = self.loss_module(mb)
+                out = self._forward(mb)
                 if self._past_target_kl(out):
                     self.optimizer.zero_grad(set_to_none=True)
                     return self._metrics(out, largest, steps)
@@ -315,6 +322,38 @@ class PPOUpdater:
 
     def state_targets(self) -> dict[str, Any]:
         return {"loss_module": self.loss_module, "optimizer": self.optimizer}
+
+
+class CompiledLoss:
+    """``loss_module`` through ``torch.compile``, called as the module is.
+
+    The first call compiles (its time is printed, one line on stderr; Inductor caches the result on disk, so a
+    second run starts faster). Where compiling fails there (no C++ compiler, an op Inductor cannot lower), one
+    line says so and every call runs eager; a failure after the first call is raised.
+    """
+
+    def __init__(self, loss_module: LossModule) -> None:
+        self.loss_module = loss_module
+        self._compiled = torch.compile(loss_module)
+        self._calls = 0
+        self.eager = False
+
+    def __call__(self, batch: TensorDictBase) -> TensorDictBase:
+        if self.eager:
+            return self.loss_module(batch)
+        self._calls += 1
+        if self._calls > 1:
+            return self._compiled(batch)
+        start = time.perf_counter()
+        try:
+            out = self._compiled(batch)
+        except Exception as err:  # noqa: BLE001 - any compile failure falls back to eager, said once
+            self.eager = True
+            print(f"learn: torch.compile failed ({type(err).__name__}: {str(err).splitlines()[0][:120]}); PPO "
+                  "runs eager", file=sys.stderr)
+            return self.loss_module(batch)
+        print(f"learn: PPO loss compiled in {time.perf_counter() - start:.1f} s", file=sys.stderr)
+        return out
 
 
 # ---------------------------------------------------------------------------------------------- recording
@@ -445,7 +484,7 @@ class LearnComponents:
         updater = PPOUpdater(loss_module, actor, critic, lr=config.lr, eps=config.adam_eps, adam=config.adam,
                              epochs=config.ppo_epochs, minibatches=config.num_minibatches, generator=generator,
                              sampler=config.minibatch_sampler, device=device, max_grad_norm=config.max_grad_norm,
-                             target_kl=config.target_kl)
+                             target_kl=config.target_kl, compile=config.compile)
         advantage = AdvantageEstimator(
             critic, gamma=config.gamma, gae_lambda=config.gae_lambda, final_bootstrap=config.final_bootstrap,
             normalize=config.normalize_advantage, per_skill=config.normalize_advantage_per_skill,

@@ -93,6 +93,8 @@ class LearnConfig:
             steps).
         max_importance_ratio: cap of each sample's ratio pi / pi_old in the surrogate (TorchRL's
             ``ClipPPOLoss(max_importance_ratio=)``; None: uncapped, the reference).
+        compile: run the PPO loss (forward and backward) through ``torch.compile``; the first update compiles
+            it, and where that fails the stage says so in one line and runs eager.
         target_kl: end a batch's PPO passes early once a minibatch's approximate KL exceeds 1.5 x this
             (None: the reference's fixed number of passes).
         normalize_advantage: normalise advantages once per batch (population std + 1e-8).
@@ -135,6 +137,7 @@ class LearnConfig:
     max_grad_norm: float | None = None
     max_importance_ratio: float | None = None
     target_kl: float | None = None
+    compile: bool = False
     normalize_advantage: bool = True
     normalize_advantage_per_skill: bool = False
     final_bootstrap: str = "task_goal"
