@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import torch
 
-__all__ = ["CorruptFileError", "LOGGER_BACKENDS", "RunDir", "make_logger", "log_scalars", "read_json", "seed_everything", "seeded",
+__all__ = ["CorruptFileError", "Interrupted", "LOGGER_BACKENDS", "RefusedError", "RunDir", "make_logger", "log_scalars", "read_json", "seed_everything", "seeded",
            "to_jsonable", "write_json_atomic"]
 
 LOGGER_BACKENDS = ("csv", "tensorboard", "wandb", "mlflow", "none")
@@ -88,8 +88,18 @@ def replace_atomically(path: str | os.PathLike, write) -> Path:
     return path
 
 
-class CorruptFileError(ValueError):
+class RefusedError(ValueError):
+    """Bad input refused before any work (a setting, an input file or run, a run directory): the message is one
+    line naming what is wrong and how to go on, which the recipes print alone, without a traceback."""
+
+
+class CorruptFileError(RefusedError):
     """A run file that cannot be read; the message names it and says how to recover."""
+
+
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C inside a stage, saying where it stopped (``str(err)``: e.g. "at epoch 7/50"), so that the recipe
+    can tell the user in one line; a ``KeyboardInterrupt`` for everything that catches those."""
 
 
 def read_json(path: Path) -> dict:
@@ -197,6 +207,12 @@ class RunDir:
     def stage_done(self, name: str) -> bool:
         """Whether stage ``name`` was marked done in this directory."""
         return bool(read_json(self.path / self.STAGES).get(name, {}).get("done", False))
+
+    def reopen_stages(self, *names: str) -> None:
+        """Marks stages ``names`` as not done (they run again, e.g. after a budget was extended)."""
+        stages = read_json(self.path / self.STAGES)
+        if any(name in stages for name in names):
+            write_json_atomic(self.path / self.STAGES, {k: v for k, v in stages.items() if k not in names})
 
     def stage_info(self, name: str) -> dict | None:
         """The info stored by :meth:`mark_stage_done`, or ``None`` when the stage is not done."""
