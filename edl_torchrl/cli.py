@@ -11,12 +11,14 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import sys
 import typing
 from collections.abc import Callable, Sequence
 from typing import Any
 
 __all__ = ["FLAGS", "RECIPES", "WHOLE_MAZE_DEFAULTS", "Flag", "RecipeArgumentError", "RecipeArgumentParser", "build_config", "check_args",
-           "config_values", "downstream_parser", "edl_parser", "make_parser", "mi_parser", "recipe_parser", "smm_parser"]
+           "config_values", "downstream_parser", "edl_parser", "make_parser", "mi_parser", "recipe_parser", "run_main",
+           "smm_parser"]
 
 
 class RecipeArgumentError(ValueError):
@@ -103,6 +105,7 @@ FLAGS: list[Flag] = [
     _F("RunOptions", "progress", "--no-progress", "no progress bars", switch=False),
     _F("RunOptions", "force_new", "--force-new", "start over in --out even if it holds a run of other settings",
        switch=True),
+    _F("RunOptions", "debug", "--debug", "a traceback with every error (else bad input is one line)", switch=True),
     # where the maze, skills and rewards are chosen
     _F("EDLOptions", "maze", "--maze", "maze (short or the original's name)", _mazes),
     _F("EDLOptions", "reward", "--reward", "EDL reward: sr (EDL + Sibling Rivalry, the original's), dense "
@@ -366,3 +369,26 @@ def recipe_parser(name: str) -> RecipeArgumentParser:
 def check_args(name: str, argv: Sequence[str]) -> argparse.Namespace:
     """Parse ``argv`` with recipe ``name``'s parser, raising :class:`RecipeArgumentError` on bad flags."""
     return recipe_parser(name).check(argv)
+
+
+def run_main(main: Callable[[], Any], argv: Sequence[str] | None = None) -> None:
+    """Runs a recipe's ``main()`` as a command: a refusal of bad input (``RefusedError``) is one line on stderr with
+    exit status 2, Ctrl-C one line with exit status 130 ("interrupted at epoch 7/50; rerun the same command to
+    resume"); ``--debug`` in ``argv`` (default: ``sys.argv``) shows the traceback instead."""
+    from edl_torchrl.utils.run import RefusedError
+
+    debug = "--debug" in (sys.argv[1:] if argv is None else argv)
+    prog = argparse.ArgumentParser().prog
+    try:
+        main()
+    except KeyboardInterrupt as err:
+        if debug:
+            raise
+        where = f" {err}" if str(err) else ""
+        print(f"{prog}: interrupted{where}; rerun the same command to resume", file=sys.stderr)
+        sys.exit(130)
+    except RefusedError as err:
+        if debug:
+            raise
+        print(f"{prog}: error: {err}", file=sys.stderr)
+        sys.exit(2)

@@ -13,7 +13,7 @@ skills ``best_sequence`` / ``best_sequence_success``, the best fixed sequence of
 most 1000), ``episodes.png`` (the last evaluation's episodes), ``curves.png``, the controller, logs and
 checkpoints.
 """
-from edl_torchrl.cli import downstream_parser
+from edl_torchrl.cli import downstream_parser, run_main
 from edl_torchrl.pipelines.downstream import run_downstream
 
 
@@ -22,4 +22,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

@@ -15,6 +15,7 @@ import sys
 
 import torch
 
+from edl_torchrl.cli import run_main
 from edl_torchrl.downstream import TASKS
 from edl_torchrl.downstream.study import run_downstream_study
 
@@ -54,4 +55,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

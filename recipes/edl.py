@@ -19,7 +19,7 @@ finished stage or epoch checkpoint, and a run directory of other settings is ref
    the start room, skills reaching their centroid, I(S;Z); ``skills.png``, ``skills_by_epoch.png``,
    ``reward_landscapes.png`` (Appendix Fig. 10), ``curves.png``; everything in ``metrics.json``.
 """
-from edl_torchrl.cli import edl_parser
+from edl_torchrl.cli import edl_parser, run_main
 from edl_torchrl.pipelines.edl import run_edl
 
 
@@ -28,4 +28,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

@@ -19,7 +19,7 @@ The run directory holds the VQ-VAE (``discover/vqvae.pt``), the policy (``policy
 ``checkpoint.pt`` every epoch), ``config.json`` and ``metrics.json`` (final values and per-epoch curves).
 Re-running with the same ``--out`` resumes from the last finished stage or epoch checkpoint.
 """
-from edl_torchrl.cli import edl_parser
+from edl_torchrl.cli import edl_parser, run_main
 from edl_torchrl.pipelines.edl import run_edl
 
 
@@ -29,4 +29,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

@@ -21,7 +21,7 @@ added between Discover and Learn:
 
 ``docs/results/whole_maze.md`` measures each part against plain EDL+SR on the same seeds.
 """
-from edl_torchrl.cli import WHOLE_MAZE_DEFAULTS, edl_parser
+from edl_torchrl.cli import WHOLE_MAZE_DEFAULTS, edl_parser, run_main
 from edl_torchrl.pipelines.edl import run_edl
 
 
@@ -31,4 +31,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

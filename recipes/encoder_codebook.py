@@ -13,6 +13,7 @@ from pathlib import Path
 
 import torch
 
+from edl_torchrl.cli import run_main
 from edl_torchrl.envs import get_maze
 from edl_torchrl.stages import DiscoverArtifact, FixedCentroids
 from edl_torchrl.utils import RunDir
@@ -44,4 +45,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

@@ -6,7 +6,7 @@ The Gaussian skill model q(s'|z) (one-hot z -> 128 -> 128 -> mu(z)) trains on a 
 PPO batch (``edl_torchrl.pipelines.mi.run_mi``); ``metrics.json`` also holds the skills' "goal states" mu(z_i)
 (Appendix Fig. 7). Outputs as ``recipes/reverse_mi.py``, default ``runs/forward_mi_<maze>_s<seed>``.
 """
-from edl_torchrl.cli import mi_parser
+from edl_torchrl.cli import mi_parser, run_main
 from edl_torchrl.pipelines.mi import run_mi
 
 
@@ -15,4 +15,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

@@ -19,6 +19,7 @@ import json
 
 import torch
 
+from edl_torchrl.cli import run_main
 from edl_torchrl.paper import DEFAULTS, FIGURES, run_figure
 
 
@@ -40,4 +41,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

@@ -8,7 +8,7 @@ The discriminator q(z|s') (2 -> 128 -> 128 -> K on s') trains on a batch of its 
 room, eval return, discriminator accuracy, I(S;Z) estimate), ``skills.png``, ``random_states.png`` (an
 untrained policy's states), ``curves.png``, TorchRL logs and checkpoints; a re-run resumes.
 """
-from edl_torchrl.cli import mi_parser
+from edl_torchrl.cli import mi_parser, run_main
 from edl_torchrl.pipelines.mi import run_mi
 
 
@@ -17,4 +17,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

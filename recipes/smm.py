@@ -10,7 +10,7 @@ input: ``recipes/edl.py --explore smm --smm-buffer <out>``), ``smm_artifact.json
 ``states.png``, ``curves.png``, TorchRL logs and ``checkpoint.pt``; a re-run resumes from the last epoch.
 Stage flags left unset take the original's values for the maze (``SMMConfig.for_maze``).
 """
-from edl_torchrl.cli import smm_parser
+from edl_torchrl.cli import run_main, smm_parser
 from edl_torchrl.pipelines.smm import run_smm
 
 
@@ -19,4 +19,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import torch
 
+from edl_torchrl.cli import run_main
 from edl_torchrl.objectives.sibling_rivalry import sr_skill_stats
 from edl_torchrl.pipelines.trained import load_skills
 
@@ -45,4 +46,4 @@ def main(argv=None) -> list[dict]:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

@@ -18,8 +18,9 @@ from torchrl.envs import EnvBase, TransformedEnv
 
 from edl_torchrl.downstream import SkillsAsActionsEnv, Task, TaskEvaluator, TaskSuccess, get_task
 from edl_torchrl.envs import PointMazeEnv, get_maze
+from edl_torchrl.pipelines.inputs import InputError, check_device, skills_input
 from edl_torchrl.pipelines.options import DownstreamOptions, RunOptions
-from edl_torchrl.pipelines.trained import TrainedSkills, load_skills
+from edl_torchrl.pipelines.trained import TrainedSkills
 from edl_torchrl.stages import CollectorSource, LearnConfig, make_ppo_loss
 from edl_torchrl.transforms import find_skill_prior
 
@@ -30,21 +31,20 @@ __all__ = ["DownstreamSetup", "build_downstream", "check_downstream_inputs", "do
 META_MINIBATCHES = 4
 
 
-def check_downstream_inputs(options: DownstreamOptions, device="cpu") -> tuple[Task, TrainedSkills | None]:
-    """The task and (for a meta-controller) the trained skills; one clear error for a missing, unfinished or
-    wrong-maze skills run, before anything trains."""
+def check_downstream_inputs(options: DownstreamOptions, device="cpu") -> tuple[Task, TrainedSkills | None, dict]:
+    """The task, (for a meta-controller) the trained skills and the inputs' records (:mod:`.inputs`); one clear
+    error for a missing, unfinished or wrong-maze skills run, before anything trains."""
     task = get_task(options.task)
     if options.flat:
-        return task, None
-    path = Path(options.skills)
-    if not path.exists():
-        raise FileNotFoundError(f"--skills {path}: no such run directory (train skills first, e.g. "
-                                f"python recipes/edl_bottleneck.py --out {path})")
-    skills = load_skills(path, device=device)
+        return task, None, {}
+    try:
+        skills, record = skills_input(options.skills, device=device)
+    except InputError as err:
+        raise InputError(f"--skills {err}") from None
     if skills.maze.name != get_maze(task.maze).name:
-        raise ValueError(f"--skills {path} holds skills of the {skills.maze.name} maze, but task {task.name} is on "
-                         f"the {task.maze} maze")
-    return task, skills
+        raise InputError(f"--skills {options.skills} holds skills of the {skills.maze.name} maze, but task {task.name} "
+                         f"is on the {task.maze} maze")
+    return task, skills, {"skills": record}
 
 
 def task_env_factory(task: Task, options: DownstreamOptions, skills: TrainedSkills | None,
@@ -129,19 +129,22 @@ def run_downstream(args) -> dict:
 
     torch.set_num_threads(1)
     run, options = build_config(args, "RunOptions"), build_config(args, "DownstreamOptions")
-    task, skills = check_downstream_inputs(options, device=run.device)
+    check_device(run.device)
+    task, skills, inputs = check_downstream_inputs(options, device=run.device)
     config = downstream_config(build_config(args, "LearnConfig", seed=run.seed, progress=run.progress), options, task)
     name = "flat" if options.flat else Path(options.skills).name
-    runner = StageRunner(run.out or f"runs/downstream_{task.name}_{name}_s{run.seed}",
-                         run_settings("downstream", run, options, config), force_new=run.force_new)
-    setup = build_downstream(options, config, task, skills, run)
-    result = learn(setup.env, setup.actor, setup.critic, config, run_dir=runner.run,
-                   logger=make_logger(runner.run, run.logger), device=run.device, **setup.learn_kwargs())
-    result.save(runner.run / "controller")
-    final = downstream_evaluation(setup, result.per_epoch(), skills)
-    runner.run.update_metrics({"evaluation": final})
-    save_downstream_figures(runner.run.path, setup, task, result.per_epoch(), options.controller)
-    runner.run.mark_stage_done("evaluate", task_success=final["task_success"])
+    with StageRunner(run.out or f"runs/downstream_{task.name}_{name}_s{run.seed}", run_settings(
+            "downstream", run, options, config), inputs=inputs, force_new=run.force_new) as runner:
+        if runner.finished:
+            return runner.finished_evaluation()
+        setup = build_downstream(options, config, task, skills, run)
+        result = learn(setup.env, setup.actor, setup.critic, config, run_dir=runner.run,
+                       logger=make_logger(runner.run, run.logger), device=run.device, **setup.learn_kwargs())
+        result.save(runner.run / "controller")
+        final = downstream_evaluation(setup, result.per_epoch(), skills)
+        runner.run.update_metrics({"evaluation": final})
+        save_downstream_figures(runner.run.path, setup, task, result.per_epoch(), options.controller)
+        runner.run.mark_stage_done("evaluate", task_success=final["task_success"])
     print(f"{runner.run.path}: {task.name} with {name}: success {final['task_success']:.2f} after "
           f"{final['maze_steps']:,} maze steps (random {'skills' if skills else 'actions'}: "
           f"{final['random_success']:.2f}{_best_sequence_note(final)})", file=sys.stderr)

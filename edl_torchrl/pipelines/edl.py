@@ -28,7 +28,8 @@ from edl_torchrl.stages.start_curriculum import PathStartCurriculum
 from edl_torchrl.transforms.lookup import find_skill_prior
 from edl_torchrl.utils import seeded
 
-__all__ = ["EDLLearner", "EDL_CURVES", "build_edl_learner", "edl_evaluation", "explore_states", "run_edl",
+__all__ = ["EDLInputs", "EDLLearner", "EDL_CURVES", "build_edl_learner", "check_edl_inputs", "edl_evaluation",
+           "explore_states", "run_edl",
            "save_edl_figures", "skill_layout", "state_distance"]
 
 #: Per-epoch curves drawn into ``curves.png``.
@@ -36,10 +37,41 @@ EDL_CURVES = ("eval_return", "cell_coverage", "skills_outside_by_mean", "skills_
               "sr_success", "sr_dist_to_goal", "entropy", "loss_critic")
 
 
-def explore_states(options: EDLOptions, maze, runner: StageRunner, run: RunOptions):
-    """Explore: 4096 oracle states (uniform over the maze), or the states of an SMM run (``--smm-buffer``: an
-    SMM run directory or a states memmap; without it SMM is trained here into ``explore_smm/``)."""
-    from edl_torchrl.stages import SMMArtifact, SMMConfig, explore_oracle, explore_smm, load_states, save_states
+@dataclasses.dataclass
+class EDLInputs:
+    """What an EDL run reads from elsewhere, checked before any work (:func:`check_edl_inputs`): the fixed layout
+    of ``--centroids``, the states of ``--smm-buffer``, and their records for ``config.json``."""
+
+    layout: Any = None
+    smm_states: Any = None
+    records: dict = dataclasses.field(default_factory=dict)
+
+
+def check_edl_inputs(options: EDLOptions, maze, out: str | Path) -> EDLInputs:
+    """Loads and checks ``--centroids`` and ``--smm-buffer`` (:mod:`.inputs`), and refuses goals other than those
+    a run in ``out`` trained on (its own copy, ``centroids.json``), before anything is written."""
+    from edl_torchrl.pipelines.inputs import InputError, centroids_input, smm_buffer_input
+    from edl_torchrl.stages import FixedCentroids
+
+    inputs = EDLInputs()
+    if options.centroids is not None:
+        inputs.layout, inputs.records["centroids"] = centroids_input(options.centroids, maze, options.codebook_seed)
+        own = Path(out) / FixedCentroids.RUN_FILE
+        if own.exists():
+            trained = FixedCentroids.from_json(own).goals
+            if trained.shape != inputs.layout.goals.shape or not torch.equal(trained, inputs.layout.goals):
+                raise InputError(f"--centroids {options.centroids}: its {inputs.layout.num_codes} goals are not the "
+                                 f"{trained.shape[0]} goals the run in {out} trained on ({own}): restore the file, or "
+                                 "choose another --out")
+    if options.explore == "smm" and options.smm_buffer:
+        inputs.smm_states, inputs.records["smm_buffer"] = smm_buffer_input(options.smm_buffer, maze, options.smm_epoch)
+    return inputs
+
+
+def explore_states(options: EDLOptions, maze, runner: StageRunner, run: RunOptions, smm_states=None):
+    """Explore: 4096 oracle states (uniform over the maze), or the states of an SMM run (``smm_states``, checked
+    from ``--smm-buffer`` by :func:`check_edl_inputs`; without it SMM is trained here into ``explore_smm/``)."""
+    from edl_torchrl.stages import SMMConfig, explore_oracle, explore_smm, load_states, save_states
 
     prior = options.prior()
 
@@ -47,11 +79,8 @@ def explore_states(options: EDLOptions, maze, runner: StageRunner, run: RunOptio
         if options.explore == "oracle":
             return explore_oracle(maze, options.num_samples, predicate=prior,
                                   generator=torch.Generator().manual_seed(run.seed))
-        source = Path(options.smm_buffer) if options.smm_buffer else None
-        if source is not None and not (source / "smm_artifact.json").exists():
-            states = load_states(source)  # a states memmap
-        elif source is not None:
-            states = SMMArtifact.load(source, load_modules=False).states(options.smm_epoch)
+        if smm_states is not None:
+            states = smm_states
         else:
             states = explore_smm(maze, SMMConfig.for_maze(options.maze), run_dir=runner.run / "explore_smm",
                                  device=run.device, seed=run.seed, progress=run.progress).states(options.smm_epoch)
@@ -70,16 +99,18 @@ def explore_states(options: EDLOptions, maze, runner: StageRunner, run: RunOptio
                         source=options.explore)
 
 
-def skill_layout(options: EDLOptions, maze, runner: StageRunner, run: RunOptions, discover_config):
+def skill_layout(options: EDLOptions, maze, runner: StageRunner, run: RunOptions, discover_config,
+                 inputs: EDLInputs):
     """Discover: a VQ-VAE fit on the explored states (one code per skill), or a fixed layout
     (``--centroids``: goals from a file, Explore and Discover skipped)."""
     from edl_torchrl.stages import FixedCentroids, discover
 
-    if options.centroids is not None:
-        layout = FixedCentroids.from_json(options.centroids, codebook_seed=options.codebook_seed, maze=maze)
-        layout.save_json(runner.run / FixedCentroids.RUN_FILE)  # the run's own copy, read by load_skills
+    if inputs.layout is not None:
+        layout = inputs.layout
+        if not (runner.run / FixedCentroids.RUN_FILE).exists():
+            layout.save_json(runner.run / FixedCentroids.RUN_FILE)  # the run's own copy, read by load_skills
     else:
-        states = explore_states(options, maze, runner, run)
+        states = explore_states(options, maze, runner, run, inputs.smm_states)
         layout = runner.stage("discover", lambda: discover(
             states, discover_config, run_dir=runner.run / "discover", device=run.device, seed=run.seed, maze=maze,
             progress=run.progress))
@@ -87,7 +118,7 @@ def skill_layout(options: EDLOptions, maze, runner: StageRunner, run: RunOptions
     return layout
 
 
-def state_distance(options: EDLOptions, maze, runner: StageRunner, run: RunOptions, layout):
+def state_distance(options: EDLOptions, maze, runner: StageRunner, run: RunOptions, layout, smm_states=None):
     """The whole-maze variant's distance: None for the original (``--distance euclidean`` without
     ``--shaping``), Euclidean for shaping alone, or a graph over the explored states (``--distance graph``,
     built once into ``distance/``; the Explore stage runs for it even with ``--centroids``). Refuses, before
@@ -97,7 +128,7 @@ def state_distance(options: EDLOptions, maze, runner: StageRunner, run: RunOptio
     centroids = layout.centroids()
     if options.distance == "euclidean":
         return EuclideanDistance(centroids).to(run.device) if options.shaping else None
-    states = explore_states(options, maze, runner, run)["observation"]
+    states = explore_states(options, maze, runner, run, smm_states)["observation"]
 
     def build():
         distance = ExploredGraphDistance.build(states, maze, centroids, num_landmarks=options.graph_nodes,
@@ -254,35 +285,40 @@ def run_edl(args, recipe: str = "edl", default_out: str | None = None) -> dict:
 
     from edl_torchrl.cli import build_config
     from edl_torchrl.envs import get_maze
+    from edl_torchrl.pipelines.inputs import check_device
     from edl_torchrl.pipelines.options import run_settings
     from edl_torchrl.stages import learn
     from edl_torchrl.utils import make_logger
 
     torch.set_num_threads(1)
     run, options = build_config(args, "RunOptions"), build_config(args, "EDLOptions")
+    check_device(run.device)
     learn_config = build_config(args, "LearnConfig", seed=run.seed, progress=run.progress)
     discover_config = build_config(args, "DiscoverConfig", codebook_size=options.skills)
     maze = get_maze(options.maze, device=run.device)
     out = run.out or default_out or f"runs/edl_{options.reward}_{maze.name}_s{run.seed}"
-    runner = StageRunner(out, run_settings(recipe, run, options, learn_config, discover_config), force_new=run.force_new)
-    times, tic = {}, time.perf_counter()
-
-    layout = skill_layout(options, maze, runner, run, discover_config)                  # 1-2. Explore, Discover
-    distance = state_distance(options, maze, runner, run, layout)                       # (whole-maze variant)
-    times["discover"] = time.perf_counter() - tic
-    learner = build_edl_learner(options, learn_config, maze, layout, run, distance)     # 3. Learn
-    result = learn(learner.env, learner.actor, learner.critic, learner.config, run_dir=runner.run,
-                   logger=make_logger(runner.run, run.logger), device=run.device, **learner.learn_kwargs())
-    result.save(runner.run / "policy")
-    runner.run.mark_stage_done("learn", epochs=len(result.history))
-    times["learn"] = time.perf_counter() - tic - times["discover"]
-    final, rollouts = edl_evaluation(learner, maze, layout, learn_config.eval_rollouts_per_skill, run.seed)  # 4.
-    save_edl_figures(runner.run.path, maze, layout, rollouts, runner.run.read_metrics().get("per_epoch", {}),
-                     learner.skill_ids, distance)
-    final.update(stage_time_s=times, learn_s_per_epoch=sum(r.get("epoch_time", 0.0) for r in result.history)
-                 / max(len(result.history), 1))
-    runner.run.update_metrics({"evaluation": final})
-    runner.run.mark_stage_done("evaluate", cell_coverage=final["cell_coverage"])
+    inputs = check_edl_inputs(options, maze, out)
+    with StageRunner(out, run_settings(recipe, run, options, learn_config, discover_config), inputs=inputs.records,
+                     force_new=run.force_new, extendable=not options.start_curriculum) as runner:
+        if runner.finished:
+            return runner.finished_evaluation()
+        times, tic = {}, time.perf_counter()
+        layout = skill_layout(options, maze, runner, run, discover_config, inputs)          # 1-2. Explore, Discover
+        distance = state_distance(options, maze, runner, run, layout, inputs.smm_states)    # (whole-maze variant)
+        times["discover"] = time.perf_counter() - tic
+        learner = build_edl_learner(options, learn_config, maze, layout, run, distance)     # 3. Learn
+        result = learn(learner.env, learner.actor, learner.critic, learner.config, run_dir=runner.run,
+                       logger=make_logger(runner.run, run.logger), device=run.device, **learner.learn_kwargs())
+        result.save(runner.run / "policy")
+        runner.run.mark_stage_done("learn", epochs=len(result.history))
+        times["learn"] = time.perf_counter() - tic - times["discover"]
+        final, rollouts = edl_evaluation(learner, maze, layout, learn_config.eval_rollouts_per_skill, run.seed)  # 4.
+        save_edl_figures(runner.run.path, maze, layout, rollouts, runner.run.read_metrics().get("per_epoch", {}),
+                         learner.skill_ids, distance)
+        final.update(stage_time_s=times, learn_s_per_epoch=sum(r.get("epoch_time", 0.0) for r in result.history)
+                     / max(len(result.history), 1))
+        runner.run.update_metrics({"evaluation": final})
+        runner.run.mark_stage_done("evaluate", cell_coverage=final["cell_coverage"])
     print(f"{out}: cell_coverage={final['cell_coverage']:.2f} "
           + (f"skills_outside_start_room={final['skills_outside_by_mean']} " if "skills_outside" in final else "")
           + f"skills_reaching_goal={final['skills_reaching_goal']}/{final['num_skills']} "

@@ -12,6 +12,7 @@ from edl_torchrl.cli import build_config
 from edl_torchrl.envs import PointMazeEnv, get_maze
 from edl_torchrl.eval import plot_curves, plot_skills, plot_states, rollout_skills, save_figure
 from edl_torchrl.modules import GaussianSkillModel, SkillDiscriminator, make_beta_actor, make_value_critic
+from edl_torchrl.pipelines.inputs import check_device
 from edl_torchrl.pipelines.options import MIOptions, RunOptions, run_settings
 from edl_torchrl.rewards import ForwardMIReward, ReverseMIReward
 from edl_torchrl.stages import LearnConfig, StageRunner, learn
@@ -66,32 +67,35 @@ def run_mi(args, method: str) -> dict:
     figures (``skills.png``, ``random_states.png`` of an untrained policy, ``curves.png``)."""
     torch.set_num_threads(1)
     run, options = build_config(args, "RunOptions"), build_config(args, "MIOptions")
+    check_device(run.device)
     config = build_config(args, "LearnConfig", seed=run.seed, progress=run.progress)
     maze = get_maze(options.maze, device=run.device)
-    runner = StageRunner(run.out or f"runs/{method}_{maze.name}_s{run.seed}",
-                         run_settings(method, run, options, config), force_new=run.force_new)
-    env, actor, critic, untrained, reward = build_mi_learner(method, options, config, maze, run)
-    result = learn(env, actor, critic, config, reward=reward, run_dir=runner.run,
-                   logger=make_logger(runner.run, run.logger), device=run.device)
-    result.save(runner.run / "learn")
-    final, rollouts, start = mi_evaluation(actor, env, reward, maze, config.eval_rollouts_per_skill, run.seed)
-    metric = MI_METHODS[method]
-    final.update({metric: result.final.get(metric)}, env_steps=result.final.get("env_steps"),
-                 wall_time=result.final.get("wall_time"))
-    if method == "forward_mi":  # the method's "goal states" mu(z_i) (Appendix Fig. 7)
-        final["skill_means"] = reward.skill_model.means().detach().tolist()
-    runner.run.update_metrics({"evaluation": final})
-    runner.run.mark_stage_done("evaluate", cell_coverage=final["cell_coverage"])
-    save_figure(plot_skills(maze, rollouts.positions, title=f"{method} ({maze.name})", legend=True).figure,
-                runner.run / "skills.png")
-    random_rollouts = rollout_skills(untrained, env, rollouts_per_skill=5 * config.eval_rollouts_per_skill,
-                                     start_state=start, seed=run.seed)
-    save_figure(plot_states(maze, random_rollouts.positions.reshape(-1, 2), title="random policy").figure,
-                runner.run / "random_states.png")
-    curves = result.per_epoch()
-    keys = [key for key in ("eval_return", "cell_coverage", "skills_outside_by_mean", metric, "train_return")
-            if key in curves]
-    save_figure(plot_curves(curves, keys=keys, x_key="epoch"), runner.run / "curves.png")
+    with StageRunner(run.out or f"runs/{method}_{maze.name}_s{run.seed}", run_settings(method, run, options, config),
+                     force_new=run.force_new) as runner:
+        if runner.finished:
+            return runner.finished_evaluation()
+        env, actor, critic, untrained, reward = build_mi_learner(method, options, config, maze, run)
+        result = learn(env, actor, critic, config, reward=reward, run_dir=runner.run,
+                       logger=make_logger(runner.run, run.logger), device=run.device)
+        result.save(runner.run / "learn")
+        final, rollouts, start = mi_evaluation(actor, env, reward, maze, config.eval_rollouts_per_skill, run.seed)
+        metric = MI_METHODS[method]
+        final.update({metric: result.final.get(metric)}, env_steps=result.final.get("env_steps"),
+                     wall_time=result.final.get("wall_time"))
+        if method == "forward_mi":  # the method's "goal states" mu(z_i) (Appendix Fig. 7)
+            final["skill_means"] = reward.skill_model.means().detach().tolist()
+        runner.run.update_metrics({"evaluation": final})
+        save_figure(plot_skills(maze, rollouts.positions, title=f"{method} ({maze.name})", legend=True).figure,
+                    runner.run / "skills.png")
+        random_rollouts = rollout_skills(untrained, env, rollouts_per_skill=5 * config.eval_rollouts_per_skill,
+                                         start_state=start, seed=run.seed)
+        save_figure(plot_states(maze, random_rollouts.positions.reshape(-1, 2), title="random policy").figure,
+                    runner.run / "random_states.png")
+        curves = result.per_epoch()
+        keys = [key for key in ("eval_return", "cell_coverage", "skills_outside_by_mean", metric, "train_return")
+                if key in curves]
+        save_figure(plot_curves(curves, keys=keys, x_key="epoch"), runner.run / "curves.png")
+        runner.run.mark_stage_done("evaluate", cell_coverage=final["cell_coverage"])
     print(f"{method} {maze.name}: coverage {final['cell_coverage']:.3f}, return {final['mean_return']:.1f} "
           f"(max {50 * torch.log(torch.tensor(float(options.skills))).item():.1f}), I(S;Z) {final['mi']:.2f} / "
           f"{final['mi_log_k']:.2f} -> {runner.run.path}", file=sys.stderr)

@@ -17,6 +17,7 @@ class RunOptions:
     logger: str = "csv"
     progress: bool = True
     force_new: bool = False
+    debug: bool = False
 
 
 @dataclass

@@ -11,6 +11,7 @@ from matplotlib.figure import Figure
 from edl_torchrl.cli import build_config, config_values
 from edl_torchrl.envs import get_maze
 from edl_torchrl.eval import cell_coverage, plot_curves, plot_states, save_figure, skill_colors, state_entropy
+from edl_torchrl.pipelines.inputs import check_device
 from edl_torchrl.pipelines.options import run_settings
 from edl_torchrl.stages import SMMConfig, StageRunner, explore_random, explore_smm
 from edl_torchrl.utils import make_logger
@@ -74,16 +75,20 @@ def run_smm(args) -> dict:
     """The SMM recipe on parsed ``smm_parser`` flags (unset stage flags take ``SMMConfig.for_maze``'s values)."""
     torch.set_num_threads(1)
     run, options = build_config(args, "RunOptions"), build_config(args, "SMMOptions")
+    check_device(run.device)
     maze = get_maze(options.maze, device=run.device)
     config = SMMConfig.for_maze(maze.name, **config_values(args, "SMMConfig"))
-    runner = StageRunner(run.out or f"runs/smm_{maze.name}_s{run.seed}", run_settings("smm", run, options, config),
-                         force_new=run.force_new)
-    artifact = explore_smm(maze, config, run_dir=runner.run, device=run.device, seed=run.seed,
-                           logger=make_logger(runner.run, run.logger), progress=run.progress)
-    final, random_states = smm_evaluation(artifact, maze, run.device, run.seed)
-    random_walk = random_walk_curves(maze, [m["env_steps"] for m in artifact.metrics], run.device, run.seed)
-    runner.run.update_metrics({"evaluation": final, "per_epoch": random_walk})
-    save_smm_figures(runner.run.path, artifact, maze, final, random_states)
+    with StageRunner(run.out or f"runs/smm_{maze.name}_s{run.seed}", run_settings("smm", run, options, config),
+                     force_new=run.force_new, extendable=False) as runner:
+        if runner.finished:
+            return runner.finished_evaluation()
+        artifact = explore_smm(maze, config, run_dir=runner.run, device=run.device, seed=run.seed,
+                               logger=make_logger(runner.run, run.logger), progress=run.progress)
+        final, random_states = smm_evaluation(artifact, maze, run.device, run.seed)
+        random_walk = random_walk_curves(maze, [m["env_steps"] for m in artifact.metrics], run.device, run.seed)
+        runner.run.update_metrics({"evaluation": final, "per_epoch": random_walk})
+        save_smm_figures(runner.run.path, artifact, maze, final, random_states)
+        runner.run.mark_stage_done("evaluate", cell_coverage=final["cell_coverage"])
     print(f"smm {maze.name}: buffer of {final['num_states']} states, coverage {final['cell_coverage']:.3f} "
           f"(random {final['random_cell_coverage']:.3f}), entropy {final['state_entropy']:.2f} "
           f"(random {final['random_state_entropy']:.2f}), {final['wall_time']:.0f} s -> {runner.run.path}",

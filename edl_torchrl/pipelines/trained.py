@@ -45,15 +45,21 @@ class TrainedSkills:
 
 def load_skills(run_dir: str | Path, device="cpu") -> TrainedSkills:
     """The trained skills of a finished EDL or MI run directory (see the module docstring)."""
+    from edl_torchrl.pipelines.inputs import InputError
+
     run_dir = Path(run_dir)
+    if not run_dir.exists():
+        raise InputError(f"{run_dir}: no such run directory (train skills first, e.g. python recipes/edl_bottleneck.py "
+                         f"--out {run_dir})")
     if not (run_dir / RunDir.CONFIG).exists():
-        raise FileNotFoundError(f"{run_dir} is not a run directory of the EDL or MI recipes (no {RunDir.CONFIG})")
+        raise InputError(f"{run_dir} is not a run directory of the EDL or MI recipes (no {RunDir.CONFIG})")
     run = RunDir(run_dir)
     settings = run.read_config().get("run")
     if not settings or settings.get("recipe") not in EDL_RECIPES + MI_RECIPES:
-        raise ValueError(f"{run_dir} was not written by an EDL or MI recipe (config.json has no matching 'run')")
+        recipe = (settings or {}).get("recipe")
+        raise InputError(f"{run_dir} is a run of recipe {recipe!r}, not of an EDL or MI recipe (skills)")
     if not run.stage_done("evaluate"):
-        raise ValueError(f"{run_dir} has not finished (no 'evaluate' stage in stages.json): run its recipe again "
+        raise InputError(f"{run_dir} has not finished (no 'evaluate' stage in stages.json): run its recipe again "
                          "with the same flags to finish it")
     recipe = settings["recipe"]
     if recipe in EDL_RECIPES:

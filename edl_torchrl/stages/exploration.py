@@ -87,25 +87,26 @@ def save_states(states: TensorDict, path: str | Path) -> Path:
     return path
 
 
-def load_states(path: str | Path, device: torch.device | str = "cpu") -> TensorDict:
+def load_states(path: str | Path, device: torch.device | str = "cpu", recover: str | None = None) -> TensorDict:
     """Load a states artifact written by ``save_states`` (or any TensorDict memmap) into memory, after
     checking every memmap file against the shape its ``meta.json`` records (a truncated file would
-    otherwise read as zeros)."""
+    otherwise read as zeros); ``recover``: what an error advises (see :func:`check_memmap`)."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"no states artifact at {path}")
-    check_memmap(path)
+    check_memmap(path, recover)
     return TensorDict.load_memmap(path).to(device).clone()
 
 
-def check_memmap(path: Path) -> None:
-    """Raise ``CorruptFileError`` naming the file when a TensorDict memmap's files do not match ``meta.json``."""
+def check_memmap(path: Path, recover: str | None = None) -> None:
+    """Raise ``CorruptFileError`` naming the file when a TensorDict memmap's files do not match ``meta.json``;
+    ``recover`` says what to do (default, for a run's own artifact: delete it, and its stage runs again)."""
     import json
 
     from edl_torchrl.utils.run import CorruptFileError
 
     meta_file = path / "meta.json"
-    recover = f"delete {path} to recompute it (the stage that wrote it runs again), or use another --out"
+    recover = recover or f"delete {path} to recompute it (the stage that wrote it runs again), or use another --out"
     try:
         meta = json.loads(meta_file.read_text())
     except FileNotFoundError:

@@ -334,6 +334,8 @@ def _run_epochs(parts: LearnComponents, actor, critic, config: LearnConfig, stat
     bar = tqdm(total=config.epochs * config.updates_per_epoch * per_update, initial=state.simulated_steps,
                unit="step", unit_scale=True, desc="learn", disable=not config.progress, dynamic_ncols=True)
     start = time.perf_counter() - state.wall_offset
+    from edl_torchrl.utils import Interrupted
+
     try:
         for epoch in range(state.epoch, config.epochs):
             sums, epoch_start, done_before = {}, time.perf_counter(), state.simulated_steps
@@ -353,6 +355,10 @@ def _run_epochs(parts: LearnComponents, actor, critic, config: LearnConfig, stat
                             wall_time=time.perf_counter() - start)
             if on_epoch_end is not None:
                 on_epoch_end(epoch, metrics)
+    except KeyboardInterrupt as err:  # Ctrl-C: say where (the last checkpoint is where a rerun resumes)
+        if isinstance(err, Interrupted):
+            raise
+        raise Interrupted(f"at epoch {state.epoch + 1}/{config.epochs}") from err
     finally:
         bar.close()
         recorder.timings = timer.todict()

@@ -574,6 +574,20 @@ class SMMRun:
         collector = Collector(_make_smm_env(self.maze, config, self.device, self.env_seed), self.learner.actor,
                               frames_per_batch=config.num_envs, total_frames=remaining, device=self.device,
                               exploration_type=ExplorationType.RANDOM, auto_register_policy_transforms=False)
+        self.epoch = epoch
+        try:
+            self._steps(collector, env_steps, epoch, epoch_start, timer, bar, logger)
+        except KeyboardInterrupt as err:  # Ctrl-C: say where (the last checkpoint is where a rerun resumes)
+            from edl_torchrl.utils import Interrupted
+
+            raise Interrupted(f"at epoch {self.epoch + 1}/{config.epochs}") from err
+        finally:
+            collector.shutdown()
+            bar.close()
+
+    def _steps(self, collector, env_steps: int, epoch: int, epoch_start: float, timer, bar, logger) -> None:
+        """The collection and update loop of :meth:`train` (``self.epoch``: the epochs done)."""
+        config = self.config
         iterator = iter(collector)
         while env_steps < config.total_steps:
             with timer("collect"):
@@ -594,8 +608,7 @@ class SMMRun:
                     metrics = self.end_epoch(epoch, env_steps, time.perf_counter() - epoch_start, timer, logger)
                 bar.set_postfix(epoch=epoch, coverage=f"{metrics['cell_coverage']:.2f}")
                 epoch_start = time.perf_counter()
-        collector.shutdown()
-        bar.close()
+                self.epoch = epoch
 
     def end_epoch(self, epoch: int, env_steps: int, seconds: float, timer, logger) -> dict[str, float]:
         """Metrics of the buffer, state snapshots every ``save_states_every`` epochs, metrics.json, checkpoint."""
