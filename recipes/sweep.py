@@ -9,7 +9,8 @@
 Ray cluster); each trial writes the recipe's usual run directory ``<out>/<setting>/seed_<s>``. Flags after
 ``--`` go to every trial. Re-running the same command skips finished trials and resumes the others from
 their checkpoints. Bad recipes, flags, values or directories are refused before anything runs. At the end
-the sweep is summarised as by ``summarize``.
+the sweep is summarised as by ``summarize``; Ctrl-C stops the trials, says how many are unfinished and exits 130
+(no summary).
 
 ``summarize``: ``summary.md`` (every final metric, and per-epoch metrics at ``--epochs``, as mean [95 %
 bootstrap CI] (n) per setting, differences from the first setting, per-skill means), ``summary.csv``,
@@ -72,6 +73,9 @@ def main(argv: list[str] | None = None) -> None:
                                    labels=args.labels).read_text())
     except SweepError as err:
         sys.exit(f"sweep: {err}")
+    except KeyboardInterrupt as err:  # SweepInterrupted says how many trials are left; a bare Ctrl-C says nothing
+        print(f"sweep: {str(err) or 'interrupted; rerun the same command to resume'}", file=sys.stderr)
+        sys.exit(130)
 
 
 if __name__ == "__main__":

@@ -170,3 +170,32 @@ def test_paired_differences_of_several_sweeps_are_taken_at_the_same_grid_point(t
     assert header == ("| metric | compiled: maze=square − eager: maze=square | "
                       "compiled: maze=tree − eager: maze=tree |")  # each maze against its own baseline
     assert "| cell_coverage @ epoch 2 | +0.01 [+0.01, +0.01] (3) ** | -0.03 [-0.03, -0.03] (3) ** |" in paired
+
+
+def test_ctrl_c_on_a_sweep_says_so_and_exits_non_zero(tmp_path, monkeypatch, capsys):
+    """Tune answers Ctrl-C by stopping its trials and returning; the sweep then says how many are unfinished and
+    exits 130, without a summary (here Tune's fit stops before any trial ran, as on an early Ctrl-C)."""
+    import importlib.util
+
+    from ray import tune
+
+    from edl_torchrl.studies import sweep
+
+    class StoppedTuner:
+        def __init__(self, *args, **kwargs):
+            pass
+
+        def fit(self):
+            return None
+
+    monkeypatch.setattr(sweep, "connect_ray", lambda *args: 2.0)
+    monkeypatch.setattr(tune, "Tuner", StoppedTuner)
+    spec = importlib.util.spec_from_file_location("sweep_recipe", sweep.RECIPES_DIR / "sweep.py")
+    recipe = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(recipe)
+    with pytest.raises(SystemExit) as done:
+        recipe.main(["run", "reverse_mi", "--seeds", "0", "1", "--out", str(tmp_path / "s"), "--", *TINY_MI])
+    assert done.value.code == 130
+    err = capsys.readouterr()
+    assert "sweep: interrupted with 2 of 2 trials unfinished (seed=0; seed=1); rerun the same command" in err.err
+    assert "summary" not in err.out and not (tmp_path / "s" / "summary.md").exists()

@@ -28,8 +28,9 @@ from pathlib import Path
 from typing import Any
 
 from edl_torchrl.cli import RECIPES, RecipeArgumentError, recipe_parser
+from edl_torchrl.utils.run import RefusedError
 
-__all__ = ["SEED_PLACEHOLDER", "SweepError", "SweepSpec", "Trial", "default_sweep_dir", "parse_grid", "plan_trials",
+__all__ = ["SEED_PLACEHOLDER", "SweepError", "SweepInterrupted", "SweepSpec", "Trial", "default_sweep_dir", "parse_grid", "plan_trials",
            "run_sweep", "run_sweeps"]
 
 SPEC_FILE = "sweep.json"
@@ -42,8 +43,12 @@ RESERVED_FLAGS = ("--seed", "--out", "--no-progress")
 RECIPES_DIR = Path(__file__).resolve().parents[2] / "recipes"
 
 
-class SweepError(ValueError):
+class SweepError(RefusedError):
     """A sweep that cannot start (bad recipe, grid, flags, directory or cluster); nothing was run."""
+
+
+class SweepInterrupted(KeyboardInterrupt):
+    """A sweep stopped (Ctrl-C) before all its trials finished; the message says how many and how to resume."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -431,8 +436,15 @@ def run_sweeps(sweeps, *, address: str | None = None, cpus_per_trial: float = 1.
                                   callbacks=[progress.callback()]),
     )
     try:
-        tuner.fit()
+        tuner.fit()  # Ctrl-C: Tune stops the trials and returns (a second one raises KeyboardInterrupt)
+    except KeyboardInterrupt:
+        pass
     finally:
         ray.shutdown()
     if progress.failed:
         raise RuntimeError(f"{len(progress.failed)} trial(s) failed: {'; '.join(progress.failed)}; see their trial.log")
+    unfinished = [config["label"] for config, (_, _, t) in zip(configs, pending) if not t.finished]
+    if unfinished:
+        shown = "; ".join(unfinished[:3]) + ("; ..." if len(unfinished) > 3 else "")
+        raise SweepInterrupted(f"interrupted with {len(unfinished)} of {total} trials unfinished ({shown}); rerun the "
+                               "same command to resume")
