@@ -177,6 +177,8 @@ FLAGS: list[Flag] = [
     # Discover stage (DiscoverConfig)
     _F("DiscoverConfig", "num_iterations", "--vqvae-iterations", "Adam steps of the VQ-VAE fit", minimum=1),
     _F("DiscoverConfig", "compile", "--compile-vqvae", "torch.compile the VQ-VAE step", switch=True),
+    _F("DiscoverConfig", "restart_dead_codes", "--restart-dead-codes", "move codes no state uses onto random "
+       "encodings during the VQ-VAE fit (off: the original never does)", switch=True),
     # Explore stage, SMM (SMMConfig; unset = SMMConfig.for_maze's value)
     _F("SMMConfig", "epochs", "--epochs", "training epochs (the paper's budget: 50)", minimum=1),
     _F("SMMConfig", "num_envs", "--parallel-envs", "envs stepped together, one update per env step on average "

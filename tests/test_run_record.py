@@ -247,3 +247,20 @@ def test_more_epochs_extend_a_finished_run(tmp_path, fixed_run, centroids):
     assert json.loads((fixed_run / "config.json").read_text())["run"]["LearnConfig"]["epochs"] == 2
     with pytest.raises(RunMismatchError, match=r"LearnConfig.epochs 2 -> 1"):  # fewer epochs: another run
         bottleneck(["--centroids", str(centroids), "--out", str(fixed_run), "--epochs", "1"])
+
+
+# 13 -----------------------------------------------------------------------------------------------------------
+def test_the_dead_code_warning_names_a_flag_the_recipes_take():
+    import re
+
+    from edl_torchrl.cli import build_config
+    from edl_torchrl.envs import get_maze
+    from edl_torchrl.stages import DiscoverConfig, discover, explore_oracle
+
+    states = explore_oracle(get_maze("square"), 256, generator=torch.Generator().manual_seed(0))
+    with pytest.warns(UserWarning, match="dead codes") as caught:
+        discover(states, DiscoverConfig(num_iterations=20), seed=0, progress=False)
+    flags = re.findall(r"--[a-z][a-z-]+", str(caught[0].message))
+    assert flags == ["--restart-dead-codes"]
+    assert build_config(edl_parser().parse_args(flags), "DiscoverConfig").restart_dead_codes is True
+

@@ -447,8 +447,8 @@ def discover(
                                 wall_time_s=wall_time, seed=int(seed), extras={"num_states": data.shape[0]})
     if artifact.dead_codes:
         warnings.warn(f"VQ-VAE finished with dead codes {artifact.dead_codes} (usage {usage}); their skills get no "
-                      "probability under DiscoverArtifact.skill_probs(). Set DiscoverConfig.restart_dead_codes=True "
-                      "to restart them.", stacklevel=2)
+                      "probability under DiscoverArtifact.skill_probs(). Pass --restart-dead-codes to the recipe "
+                      "(DiscoverConfig.restart_dead_codes=True) to restart them.", stacklevel=2)
     if run_path is not None:
         _write_outputs(artifact, data, maze, run_path, int(seed))
         if checkpoint.exists():
