@@ -264,3 +264,9 @@ def test_the_dead_code_warning_names_a_flag_the_recipes_take():
     assert flags == ["--restart-dead-codes"]
     assert build_config(edl_parser().parse_args(flags), "DiscoverConfig").restart_dead_codes is True
 
+
+# 11 -----------------------------------------------------------------------------------------------------------
+def test_the_final_evaluation_is_the_last_point_of_its_curves(fixed_run):
+    metrics = json.loads((fixed_run / "metrics.json").read_text())
+    for key in ("cell_coverage", "skills_outside_by_mean", "skills_reaching_goal"):
+        assert metrics["evaluation"][key] == metrics["per_epoch"][key][-1] == metrics["final"][key], key

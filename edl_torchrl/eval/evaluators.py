@@ -88,8 +88,13 @@ class EDLEvaluator:
         self.skill_ids, self.rollouts = list(skill_ids), rollouts_per_skill
         self.goals = centroids.to(env.device)[torch.as_tensor(self.skill_ids, device=env.device)]
 
+    def epoch_seed(self, epoch: int) -> int:
+        """The seed of evaluation epoch ``epoch`` (0-based): a final evaluation of the last epoch's policy with it
+        draws the rollouts of that epoch's evaluation, so the two agree."""
+        return self.seed + 1 + 1000 * epoch
+
     def __call__(self, actor: nn.Module, epoch: int) -> dict[str, Any]:
-        seed = self.seed + 1 + 1000 * epoch
+        seed = self.epoch_seed(epoch)
         rollouts = rollout_skills(actor, self.env, rollouts_per_skill=self.rollouts, skill_ids=self.skill_ids,
                                   start_state="center", reward=self.reward, seed=seed, keep_data=False)
         metrics = skill_metrics(rollouts, self.maze, goals=self.goals)

@@ -237,7 +237,9 @@ def _skill_prior(options: EDLOptions, layout, seed: int, device):
 
 
 def edl_evaluation(learner: EDLLearner, maze, layout, rollouts_per_skill: int, seed: int):
-    """Evaluate: R stochastic rollouts per skill from the start cell's centre; returns (summary, rollouts)."""
+    """Evaluate: R stochastic rollouts per skill from the start cell's centre; returns (summary, rollouts).
+    ``seed``: pass ``learner.evaluator.epoch_seed(last epoch)``, so the final numbers are the last point of the
+    per-epoch curves (the same rollouts), not a second draw that disagrees with them."""
     rollouts = rollout_skills(learner.actor, learner.env, rollouts_per_skill=rollouts_per_skill,
                               skill_ids=learner.skill_ids, start_state="center", seed=seed, keep_data=False)
     inside = maze.in_start_room if maze.start_room is not None else None
@@ -312,7 +314,8 @@ def run_edl(args, recipe: str = "edl", default_out: str | None = None) -> dict:
         result.save(runner.run / "policy")
         runner.run.mark_stage_done("learn", epochs=len(result.history))
         times["learn"] = time.perf_counter() - tic - times["discover"]
-        final, rollouts = edl_evaluation(learner, maze, layout, learn_config.eval_rollouts_per_skill, run.seed)  # 4.
+        final, rollouts = edl_evaluation(learner, maze, layout, learn_config.eval_rollouts_per_skill,  # 4. Evaluate
+                                         learner.evaluator.epoch_seed(len(result.history) - 1))
         save_edl_figures(runner.run.path, maze, layout, rollouts, runner.run.read_metrics().get("per_epoch", {}),
                          learner.skill_ids, distance)
         final.update(stage_time_s=times, learn_s_per_epoch=sum(r.get("epoch_time", 0.0) for r in result.history)
