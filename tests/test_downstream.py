@@ -301,3 +301,26 @@ def test_best_success_skips_epochs_without_an_evaluation():
     final = downstream_evaluation(setup, {"task_success": [math.nan, 0.5, math.nan, 0.25], "maze_steps": [1, 2, 3, 4]},
                                   None)
     assert final["best_task_success"] == 0.5 and final["task_success"] == 0.25
+
+
+def test_a_skills_run_changed_since_the_controller_started_is_refused(tmp_path, skills_run):
+    """The skills a downstream run drives are pinned by content: a skills run whose layout (or policy) changed
+    is refused on resume, before anything is rewritten."""
+    import shutil
+
+    from edl_torchrl.stages import RunMismatchError
+
+    skills = shutil.copytree(skills_run, tmp_path / "skills")
+    out = tmp_path / "meta"
+    argv = [*TINY, "--epochs", "1", "--no-progress", "--logger", "none", "--task", "bottleneck_above_room",
+            "--skills", str(skills), "--out", str(out)]
+    run_downstream(downstream_parser().parse_args(argv))
+    record = json.loads((out / "config.json").read_text())["inputs"]["skills"]
+    assert record["kind"] == "skills" and record["recipe"] == "edl_bottleneck" and record["maze"] == "bottleneck"
+    layout = json.loads((skills / "centroids.json").read_text())
+    layout["centroids"][0][1] -= 0.25
+    (skills / "centroids.json").write_text(json.dumps(layout))
+    metrics = (out / "metrics.json").read_bytes()
+    with pytest.raises(RunMismatchError, match=r"skills is not the skills the run in .* started from \(sha256"):
+        run_downstream(downstream_parser().parse_args(argv))
+    assert (out / "metrics.json").read_bytes() == metrics
