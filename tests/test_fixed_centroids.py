@@ -76,6 +76,14 @@ def test_an_encoder_codebook_gives_nearby_goals_nearby_codes(tmp_path):
     assert layout.codebook_seed is None and layout.code_size == artifact.code_size
     anchor_goals = FixedCentroids.from_json(ANCHOR).goals
     assert torch.allclose(layout.codebook(), artifact.encode_goals(anchor_goals), atol=1e-5)
+    from edl_torchrl.pipelines.inputs import content_hash  # the VQ-VAE it came from, by content
+
+    assert json.loads(out.read_text())["vqvae_sha256"] == content_hash([run / "discover" / "vqvae.pt"], run / "discover")
+    bad = tmp_path / "bad.json"
+    bad.write_text("{")
+    done = subprocess.run([sys.executable, str(ANCHOR.parents[2] / "recipes" / "encoder_codebook.py"), "--vqvae-run",
+                           str(run), "--centroids", str(bad), "--out", str(out)], capture_output=True, text=True)
+    assert done.returncode == 2 and "bad.json is not valid JSON" in done.stderr and "Traceback" not in done.stderr
     missing = subprocess.run([sys.executable, str(ANCHOR.parents[2] / "recipes" / "encoder_codebook.py"), "--vqvae-run",
                               str(tmp_path), "--centroids", str(ANCHOR), "--out", str(out)], capture_output=True, text=True)
     assert missing.returncode == 2 and "no discover/ stage" in missing.stderr
