@@ -169,11 +169,11 @@ FLAGS: list[Flag] = [
     _F("LearnConfig", "adam", "--adam", "Adam's eps before bias correction (original, as the original code) or "
        "after it (torch)", _choices("edl_torchrl.optim", "ADAM_FORMS")),
     _F("LearnConfig", "max_grad_norm", "--max-grad-norm", "rescale each PPO step's gradient to at most this norm "
-       "(unset: unclipped, the original)", minimum=0),
+       "(0 or unset: unclipped, the original)", minimum=0),
     _F("LearnConfig", "max_importance_ratio", "--max-importance-ratio", "cap of each sample's ratio pi / pi_old in "
-       "PPO's surrogate (unset: uncapped, the original)", minimum=0),
+       "PPO's surrogate (0 or unset: uncapped, the original)", minimum=0),
     _F("LearnConfig", "target_kl", "--target-kl", "end a batch's PPO passes once a minibatch's approximate KL "
-       "exceeds 1.5 x this (unset: all passes, the original)", minimum=0),
+       "exceeds 1.5 x this (0 or unset: all passes, the original)", minimum=0),
     _F("LearnConfig", "compile", "--compile-ppo", "the PPO loss, forward and backward, through torch.compile (needs "
        "a C++ compiler; compiles at the first update, falls back to eager with one line where it cannot)",
        switch=True),

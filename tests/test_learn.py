@@ -301,9 +301,11 @@ def test_target_kl_ends_the_update_once_the_policy_has_moved():
     assert stopped["kl_approx"] > 1.5e-6
 
 
-def test_guards_refuse_non_positive_values():
+def test_guards_are_off_at_zero_and_refuse_negative_values():
+    assert LearnConfig(max_grad_norm=0.0, max_importance_ratio=0, target_kl=0.0).max_importance_ratio is None
+    assert LearnConfig(max_importance_ratio=3.0).max_importance_ratio == 3.0
     with pytest.raises(ValueError, match="max_grad_norm"):
-        LearnConfig(max_grad_norm=0.0)
+        LearnConfig(max_grad_norm=-0.5)
     with pytest.raises(ValueError, match="target_kl"):
         LearnConfig(target_kl=-1.0)
 

@@ -89,14 +89,14 @@ class LearnConfig:
         entropy_coeff: weight of the entropy bonus, per action dim (0.025, see module doc).
         clip_epsilon: PPO clip (0.2, the reference default).
         critic_coeff: value-loss weight (0.5 x mean squared error).
-        max_grad_norm: rescale each PPO step's gradient to at most this norm (None: the reference's unclipped
-            steps).
+        max_grad_norm: rescale each PPO step's gradient to at most this norm (None or 0: the reference's
+            unclipped steps).
         max_importance_ratio: cap of each sample's ratio pi / pi_old in the surrogate (TorchRL's
-            ``ClipPPOLoss(max_importance_ratio=)``; None: uncapped, the reference).
+            ``ClipPPOLoss(max_importance_ratio=)``; None or 0: uncapped, the reference).
         compile: run the PPO loss (forward and backward) through ``torch.compile``; the first update compiles
             it, and where that fails the stage says so in one line and runs eager.
         target_kl: end a batch's PPO passes early once a minibatch's approximate KL exceeds 1.5 x this
-            (None: the reference's fixed number of passes).
+            (None or 0: the reference's fixed number of passes).
         normalize_advantage: normalise advantages once per batch (population std + 1e-8).
         normalize_advantage_per_skill: normalise within each skill's transitions instead (not in the
             reference; an ablation: with one scale for the batch, skills with large returns dominate it).
@@ -178,8 +178,10 @@ class LearnConfig:
             raise ValueError(f"gamma and gae_lambda must lie in [0, 1], got {self.gamma}, {self.gae_lambda}")
         for name in ("max_grad_norm", "max_importance_ratio", "target_kl"):
             value = getattr(self, name)
-            if value is not None and (isinstance(value, bool) or not value > 0):
-                raise ValueError(f"LearnConfig.{name} must be None or > 0, got {value!r}")
+            if value is not None and (isinstance(value, bool) or not value >= 0):
+                raise ValueError(f"LearnConfig.{name} must be None, 0 (both: off) or > 0, got {value!r}")
+            if value == 0:
+                setattr(self, name, None)  # 0 is off, so a sweep grid can hold the unguarded arm
         if self.lr <= 0 or self.model_lr <= 0 or self.adam_eps <= 0 or self.model_adam_eps <= 0:
             raise ValueError("learning rates and Adam eps must be positive")
 
