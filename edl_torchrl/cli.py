@@ -286,7 +286,7 @@ def build_config(args: argparse.Namespace, config: str, **fixed: Any):
 
 #: ``recipes/edl_whole_maze.py``'s defaults (the rest are EDL's): docs/results/whole_maze.md has the study behind them.
 WHOLE_MAZE_DEFAULTS: dict[str, Any] = dict(maze="bottleneck", reward="sr", explore="oracle", distance="graph",
-                                           shaping=1.0)
+                                           shaping=1.0, max_importance_ratio=3.0)
 
 #: recipe name -> (script under ``recipes/``, parser factory). The sweep tool runs these.
 RECIPES: dict[str, tuple[str, Callable[[], RecipeArgumentParser]]] = {}

@@ -4,6 +4,8 @@
     python recipes/edl_whole_maze.py --maze tree --epochs 20 --seed 1
     python recipes/edl_whole_maze.py --centroids docs/anchors/original_bottleneck_run1_centroids.json
     python recipes/edl_whole_maze.py --shaping 0          # the graph distance in Sibling Rivalry only
+    python recipes/edl_whole_maze.py --num-skills 30      # enough skills to cover the maze
+    python recipes/edl_whole_maze.py --max-importance-ratio 0   # PPO's ratio uncapped, as the original
 
 The pipeline is EDL's (``edl_torchrl.pipelines.edl.run_edl``, the flags of ``recipes/edl.py``) with one step
 added between Discover and Learn:
@@ -16,6 +18,8 @@ added between Discover and Learn:
    graph does not connect to the start is named, with its position, before training;
 4. Learn: PPO on EDL + Sibling Rivalry whose terminal term ``min(0, d(s_T, ag) - d(s_T, g))`` and inclusion
    rule use the graph distance, plus potential-based shaping ``--shaping w``: ``w (d(s, c_z) - d(s', c_z))``;
+   PPO weighs each sample by at most ``--max-importance-ratio`` (3) times its advantage, so that one update
+   late in training cannot undo skills that have converged;
 5. Evaluate: as EDL (20 rollouts per skill from the start cell's centre): cell coverage, skills outside the
    start room, skills reaching their centroid, the same ``metrics.json`` keys and figures.
 
