@@ -335,15 +335,15 @@ class CompiledLoss:
     def __init__(self, loss_module: LossModule) -> None:
         self.loss_module = loss_module
         self._compiled = torch.compile(loss_module)
-        self._calls = 0
+        self._first_call = True
         self.eager = False
 
     def __call__(self, batch: TensorDictBase) -> TensorDictBase:
         if self.eager:
             return self.loss_module(batch)
-        self._calls += 1
-        if self._calls > 1:
+        if not self._first_call:
             return self._compiled(batch)
+        self._first_call = False
         start = time.perf_counter()
         try:
             out = self._compiled(batch)
