@@ -147,6 +147,7 @@ FLAGS: list[Flag] = [
     _F("MIOptions", "maze", "--maze", "maze (short or the original's name)", _mazes),
     _F("MIOptions", "skills", "--num-skills", "number of skills K", minimum=2),
     _F("SMMOptions", "maze", "--maze", "maze (short or the original's name)", _mazes),
+    _F("MetraOptions", "maze", "--maze", "maze (short or the original's name)", _mazes),
     _F("DownstreamOptions", "task", "--task", "the sparse-reward task (edl_torchrl.downstream.TASKS)",
        _choices("edl_torchrl.downstream.tasks", "TASKS")),
     _F("DownstreamOptions", "skills", "--skills", "a finished EDL or MI run directory whose skills the "
@@ -179,6 +180,26 @@ FLAGS: list[Flag] = [
        switch=True),
     _F("LearnConfig", "normalize_advantage_per_skill", "--advantage-per-skill", "normalise advantages within each "
        "skill instead of over the batch (an ablation)", switch=True),
+    # METRA (MetraConfig)
+    _F("MetraConfig", "skill_kind", "--skill-kind", "one-hot skills (phi in R^K) or unit vectors in R^--skill-dim "
+       "(evaluated along --num-skills fixed directions)", lambda: ("discrete", "continuous")),
+    _F("MetraConfig", "num_skills", "--num-skills", "skills K (continuous: the evaluation directions)", minimum=2),
+    _F("MetraConfig", "skill_dim", "--skill-dim", "width of continuous skills and of phi", minimum=1),
+    _F("MetraConfig", "epochs", "--epochs", "training epochs of 125,000 env steps (EDL's budget: 50)", minimum=1),
+    _F("MetraConfig", "steps_per_epoch", "--steps-per-epoch", "env steps per epoch", minimum=1),
+    _F("MetraConfig", "num_envs", "--parallel-envs", "episodes collected together before each round of updates",
+       minimum=1),
+    _F("MetraConfig", "updates_per_batch", "--updates-per-batch", "phi + SAC updates after each batch of episodes",
+       minimum=1),
+    _F("MetraConfig", "batch_size", "--batch-size", "replay minibatch size", minimum=1),
+    _F("MetraConfig", "lr", "--lr", "Adam learning rate of actor, critics and temperature", minimum=0),
+    _F("MetraConfig", "phi_lr", "--phi-lr", "Adam learning rate of phi", minimum=0),
+    _F("MetraConfig", "dual_init", "--dual-init", "the constraint's dual variable lambda at the start", minimum=0),
+    _F("MetraConfig", "slack", "--slack", "the penalty's cap eps in min(eps, 1 - ||phi(s) - phi(s')||^2)", minimum=0),
+    _F("MetraConfig", "alpha_init", "--alpha-init", "SAC temperature at the start (learnt)", minimum=0),
+    _F("MetraConfig", "eval_rollouts_per_skill", "--eval-rollouts", "stochastic rollouts per skill in every "
+       "evaluation", minimum=1),
+    _F("MetraConfig", "sac_loss", "--sac-loss", "SAC loss implementation", lambda: ("fused", "torchrl")),
     # Discover stage (DiscoverConfig)
     _F("DiscoverConfig", "num_iterations", "--vqvae-iterations", "Adam steps of the VQ-VAE fit", minimum=1),
     _F("DiscoverConfig", "compile", "--compile-vqvae", "torch.compile the VQ-VAE step", switch=True),
@@ -209,11 +230,12 @@ FLAGS: list[Flag] = [
 
 
 def _config_classes() -> dict[str, type]:
-    from edl_torchrl.pipelines.options import DownstreamOptions, EDLOptions, MIOptions, RunOptions, SMMOptions
-    from edl_torchrl.stages import DiscoverConfig, LearnConfig, SMMConfig
+    from edl_torchrl.pipelines.options import (DownstreamOptions, EDLOptions, MetraOptions, MIOptions, RunOptions,
+                                               SMMOptions)
+    from edl_torchrl.stages import DiscoverConfig, LearnConfig, MetraConfig, SMMConfig
 
-    return {c.__name__: c for c in (RunOptions, EDLOptions, MIOptions, SMMOptions, DownstreamOptions, LearnConfig,
-                                    DiscoverConfig, SMMConfig)}
+    return {c.__name__: c for c in (RunOptions, EDLOptions, MIOptions, SMMOptions, MetraOptions, DownstreamOptions,
+                                    LearnConfig, DiscoverConfig, SMMConfig, MetraConfig)}
 
 
 def _field_default(cls: type, field: str) -> Any:
@@ -343,6 +365,11 @@ def smm_parser(description: str | None = None) -> RecipeArgumentParser:
     return p
 
 
+def metra_parser(description: str | None = None) -> RecipeArgumentParser:
+    """Flags of ``recipes/metra.py``."""
+    return make_parser(description, ["RunOptions", "MetraOptions", "MetraConfig"])
+
+
 #: The downstream recipe's budget, 10 epochs x 10 batches x 50 episodes (1M maze steps at 4 calls of 50 steps),
 #: and PyTorch's Adam (the controllers are not the reference's; its eps-before-bias-correction form slows them).
 DOWNSTREAM_DEFAULTS = {"epochs": 10, "updates_per_epoch": 10, "adam": "torch"}
@@ -363,6 +390,7 @@ RECIPES.update({
     "reverse_mi": ("reverse_mi.py", lambda: mi_parser()),
     "forward_mi": ("forward_mi.py", lambda: mi_parser()),
     "smm": ("smm.py", lambda: smm_parser()),
+    "metra": ("metra.py", lambda: metra_parser()),
     "downstream": ("downstream.py", lambda: downstream_parser()),
 })
 

@@ -13,6 +13,7 @@ from edl_torchrl.modules.vqvae import VQVAE, DatasetNormalizer, VQVAEOutput
 from edl_torchrl.modules.sac import GaussianHead, SkillMixtureMLP, make_mixture_actor, make_q_critic, make_state_value
 from edl_torchrl.modules.specs import build_from_spec, build_spec, record_spec, register_builder
 from edl_torchrl.modules.vae import VAEDensity
+from edl_torchrl.modules.representation import StateRepresentation
 
 register_builder("make_beta_actor", make_beta_actor)
 register_builder("make_value_critic", make_value_critic)
@@ -41,6 +42,7 @@ __all__ = [
     "make_q_critic",
     "make_state_value",
     "VAEDensity",
+    "StateRepresentation",
     "build_from_spec",
     "build_spec",
     "record_spec",

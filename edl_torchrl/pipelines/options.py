@@ -4,7 +4,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 from typing import Any
 
-__all__ = ["DownstreamOptions", "EDLOptions", "MIOptions", "RunOptions", "SMMOptions", "run_settings"]
+__all__ = ["DownstreamOptions", "EDLOptions", "MetraOptions", "MIOptions", "RunOptions", "SMMOptions", "run_settings"]
 
 
 @dataclass
@@ -76,6 +76,13 @@ class MIOptions:
 
     maze: str = "bottleneck"
     skills: int = 10
+
+
+@dataclass
+class MetraOptions:
+    """The METRA recipe's choices (its stage settings are ``MetraConfig``)."""
+
+    maze: str = "bottleneck"
 
 
 @dataclass

@@ -9,6 +9,7 @@ from edl_torchrl.rewards.edl import (
     centroid_log_likelihood,
     make_edl_reward,
 )
+from edl_torchrl.rewards.metra import MetraReward, skill_directions
 from edl_torchrl.rewards.shaping import PotentialShaping
 from edl_torchrl.rewards.smm import SMMReward
 
@@ -23,6 +24,8 @@ __all__ = [
     "EDLSiblingRivalryReward",
     "centroid_log_likelihood",
     "make_edl_reward",
+    "MetraReward",
+    "skill_directions",
     "PotentialShaping",
     "SMMReward",
 ]

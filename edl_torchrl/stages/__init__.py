@@ -10,6 +10,7 @@ from edl_torchrl.stages.learn_components import (
     PPOUpdater,
     RewardModelTrainer,
 )
+from edl_torchrl.stages.metra import MetraConfig, MetraLearner, MetraResult, train_metra
 from edl_torchrl.stages.runner import RunMismatchError, StageRunner
 from edl_torchrl.stages.learning import (
     BatchSource,
@@ -52,4 +53,8 @@ __all__ = [
     "check_memmap",
     "box_prior",
     "SMMLearner",
+    "MetraConfig",
+    "MetraLearner",
+    "MetraResult",
+    "train_metra",
 ]

@@ -35,7 +35,8 @@ T = TypeVar("T")
 #: Setting names that never change a result (progress bars): left out of what is recorded and compared.
 NOT_RESULT_SETTINGS = ("progress",)
 #: (config, field) of a budget whose increase extends a finished run -> the stages that then run again.
-BUDGETS: dict[tuple[str, str], tuple[str, ...]] = {("LearnConfig", "epochs"): ("learn", "evaluate")}
+BUDGETS: dict[tuple[str, str], tuple[str, ...]] = {("LearnConfig", "epochs"): ("learn", "evaluate"),
+                                                   ("MetraConfig", "epochs"): ("learn", "evaluate")}
 LOCK_FILE = "run.lock"
 #: Files a directory may hold before its first run: a sweep trial's log and done-marker
 #: (``edl_torchrl.studies.sweep`` writes them around the recipe), and a lock left by a process that died.

@@ -1,0 +1,54 @@
+"""METRA's representation objective and its dual variable (Park et al., ICLR 2024).
+
+phi maximises the reward ``(phi(s') - phi(s))^T z`` on replay transitions subject to
+``||phi(s) - phi(s')||^2 <= 1``, by dual gradient descent with a slack eps:
+
+* ``loss_phi = -mean[ reward + lambda * min(eps, 1 - ||phi(s) - phi(s')||^2) ]`` (lambda held fixed);
+* ``loss_dual = log(lambda) * mean[ min(eps, 1 - ||phi(s) - phi(s')||^2) ]`` (phi held fixed): lambda grows
+  while the constraint is violated on average and shrinks once it holds with slack.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torch import nn
+
+from edl_torchrl.rewards.metra import MetraReward
+
+__all__ = ["MetraLoss"]
+
+
+class MetraLoss(nn.Module):
+    """``forward(td) -> TensorDict(loss_phi, loss_dual, dual_lambda, phi_objective, constraint_violation)``.
+
+    Args:
+        reward: the :class:`~edl_torchrl.rewards.MetraReward` whose phi is trained.
+        dual_init: lambda's initial value (METRA: 30).
+        slack: eps, the penalty's cap (METRA: 1e-3).
+    ``constraint_violation`` is the share of the batch's transitions with ``||Delta phi|| > 1 + 10 eps``.
+    """
+
+    def __init__(self, reward: MetraReward, *, dual_init: float = 30.0, slack: float = 1e-3) -> None:
+        super().__init__()
+        if dual_init <= 0 or slack < 0:
+            raise ValueError(f"dual_init must be > 0 and slack >= 0, got {dual_init} and {slack}")
+        self.reward, self.slack = reward, float(slack)
+        self.log_dual = nn.Parameter(torch.tensor(math.log(dual_init)))
+
+    @property
+    def phi(self) -> nn.Module:
+        return self.reward.phi
+
+    def forward(self, td: TensorDictBase) -> TensorDict:
+        steps = self.reward.phi_steps(td)
+        objective = (steps * self.reward.directions(td)).sum(-1)
+        squared = steps.pow(2).sum(-1)
+        penalty = (1.0 - squared).clamp(max=self.slack)
+        dual = self.log_dual.exp()
+        loss_phi = -(objective + dual.detach() * penalty).mean()
+        loss_dual = self.log_dual * penalty.detach().mean()
+        violation = (squared.detach().sqrt() > 1.0 + 10 * self.slack).float().mean()
+        return TensorDict(loss_phi=loss_phi, loss_dual=loss_dual, dual_lambda=dual.detach(),
+                          phi_objective=objective.detach().mean(), constraint_violation=violation)
