@@ -26,6 +26,7 @@ import torch
 from tensordict import TensorDict
 
 from edl_torchrl.optim import make_adam
+from edl_torchrl.utils import UpdateStats
 
 __all__ = ["MetraConfig", "MetraLearner", "MetraResult", "make_metra_env", "train_metra"]
 
@@ -159,8 +160,7 @@ class MetraLearner(torch.nn.Module):
             "sac_optim": make_adam([p for p in self.sac_loss.parameters() if p.requires_grad], lr=config.lr,
                                    eps=1e-8, form=config.adam),
         }
-        self._stats: dict[str, torch.Tensor] = {}
-        self._count = 0
+        self._stats = UpdateStats()
 
     def update(self, batch: TensorDict) -> None:
         """One METRA update on a replay minibatch: phi and lambda, the reward with the new phi, SAC, targets."""
@@ -173,10 +173,7 @@ class MetraLearner(torch.nn.Module):
         stats = {key: out[key] for key in ("loss_phi", "dual_lambda", "phi_objective", "constraint_violation")}
         stats.update(loss_actor=sac["loss_actor"], loss_qvalue=sac["loss_qvalue"], alpha=sac["alpha"],
                      entropy=sac["entropy"], reward=batch.get(("next", "reward")).mean())
-        for name, value in stats.items():
-            value = value.detach()
-            self._stats[name] = self._stats[name] + value if name in self._stats else value
-        self._count += 1
+        self._stats.add(stats)
 
     @staticmethod
     def _step(loss: torch.Tensor, optimizer) -> None:
@@ -186,11 +183,7 @@ class MetraLearner(torch.nn.Module):
 
     def pop_stats(self) -> dict[str, float]:
         """Means over the updates since the last call (one host sync per epoch)."""
-        count = max(self._count, 1)
-        stats = {name: float(value) / count for name, value in self._stats.items()}
-        stats["updates"] = self._count
-        self._stats, self._count = {}, 0
-        return stats
+        return self._stats.pop()
 
 
 @dataclass

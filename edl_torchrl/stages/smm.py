@@ -283,8 +283,9 @@ class SMMLearner(torch.nn.Module):
             self.optimizers = {"sac_optim": make_adam(groups[:1], lr=config.lr, eps=config.adam_eps, form=config.adam),
                                "aux_optim": make_adam(groups[1:], lr=config.discriminator_lr, eps=config.adam_eps,
                                                       form=config.adam)}
-        self._stats: dict[str, torch.Tensor] = {}
-        self._count = 0
+        from edl_torchrl.utils import UpdateStats
+
+        self._stats = UpdateStats()
         if config.compile_update:
             self.joint_loss = compile_joint_loss(self.joint_loss)
 
@@ -307,7 +308,7 @@ class SMMLearner(torch.nn.Module):
         """One aux step: discriminator cross-entropy + beta-VAE loss (``joint_update=False``)."""
         loss, stats = self._aux_loss(batch)
         self._step(loss, self.optimizers["aux_optim"])
-        self._accumulate(stats)
+        self._stats.add(stats, updates=0)  # counted with the cycle's SAC update
 
     def sac_update(self, batch: TensorDict) -> None:
         """One SAC step (actor + twin critics [+ V]) and the soft target update (``joint_update=False``);
@@ -315,8 +316,7 @@ class SMMLearner(torch.nn.Module):
         loss, stats = self._sac_loss(batch)
         self._step(loss, self.optimizers["sac_optim"])
         self.target_updater.step()
-        self._accumulate(stats)
-        self._count += 1
+        self._stats.add(stats)
 
     def joint_update(self, aux_batch: TensorDict, sac_batch: TensorDict) -> None:
         """The aux step and the SAC step as one backward pass and one Adam step, then the soft target update.
@@ -329,8 +329,7 @@ class SMMLearner(torch.nn.Module):
         loss, stats = self.joint_loss(aux_batch, sac_batch)
         self._step(loss, self.optimizers["optim"])
         self.target_updater.step()
-        self._accumulate(stats)
-        self._count += 1
+        self._stats.add(stats)
 
     def joint_loss(self, aux_batch: TensorDict, sac_batch: TensorDict) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """``(loss, stats)``: the scalar ``joint_update`` differentiates (aux loss, discriminator + VAE, plus
@@ -367,17 +366,9 @@ class SMMLearner(torch.nn.Module):
             stats["loss_value"] = out["loss_value"]
         return loss, _detached(stats)
 
-    def _accumulate(self, stats: dict[str, torch.Tensor]) -> None:
-        for name, value in stats.items():
-            self._stats[name] = self._stats[name] + value if name in self._stats else value
-
     def pop_stats(self) -> dict[str, float]:
         """Means over the updates since the last call (one sync per epoch)."""
-        count = max(self._count, 1)
-        stats = {name: float(value) / count for name, value in self._stats.items()}
-        stats["updates"] = self._count
-        self._stats, self._count = {}, 0
-        return stats
+        return self._stats.pop()
 
 
 def _detached(values: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:

@@ -2,7 +2,7 @@
 from .checkpoint import CHECKPOINT_FILE, load_checkpoint, read_torch_file, save_checkpoint
 from .run import (CorruptFileError, Interrupted, RefusedError, RunDir, denormals_flushed, log_scalars, make_logger, read_json, replace_atomically,
                   seed_everything, seeded, to_jsonable, write_json_atomic)
-from .timing import SectionTimer
+from .timing import SectionTimer, UpdateStats
 
 __all__ = [
     "CHECKPOINT_FILE",
@@ -11,6 +11,7 @@ __all__ = [
     "RefusedError",
     "RunDir",
     "SectionTimer",
+    "UpdateStats",
     "denormals_flushed",
     "load_checkpoint",
     "log_scalars",

@@ -72,3 +72,29 @@ class SectionTimer:
         """``'collect 1.20s (40%) | update 1.80s (60%)'``."""
         total = self.total or 1.0
         return " | ".join(f"{k} {v:.2f}s ({100 * v / total:.0f}%)" for k, v in self.totals.items())
+
+
+class UpdateStats:
+    """Sums of per-update statistics (tensors, kept on their device) and their means at the epoch's end.
+
+    ``add(stats, updates=1)`` adds each value (detached) and counts ``updates`` (0 for a step whose statistics
+    belong to the next counted update); ``pop()`` returns ``{name: sum / updates}`` plus ``"updates"`` and
+    starts over: one host sync per epoch, none per update.
+    """
+
+    def __init__(self) -> None:
+        self.sums: dict[str, torch.Tensor] = {}
+        self.updates = 0
+
+    def add(self, stats: dict[str, torch.Tensor], updates: int = 1) -> None:
+        for name, value in stats.items():
+            value = value.detach()
+            self.sums[name] = self.sums[name] + value if name in self.sums else value
+        self.updates += updates
+
+    def pop(self) -> dict[str, float]:
+        count = max(self.updates, 1)
+        means: dict[str, float] = {name: float(value) / count for name, value in self.sums.items()}
+        means["updates"] = self.updates
+        self.sums, self.updates = {}, 0
+        return means
