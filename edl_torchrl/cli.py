@@ -362,12 +362,33 @@ def smm_parser(description: str | None = None) -> RecipeArgumentParser:
                 else None)
     p.add_check(lambda a: "--actor-q first needs the fused SAC loss" if a.actor_q == "first" and a.sac_loss == "torchrl"
                 else None)
+    p.add_check(_settings_error(lambda a: _smm_config(a)))
     return p
+
+
+def _smm_config(args: argparse.Namespace):
+    from edl_torchrl.stages import SMMConfig
+
+    return SMMConfig.for_maze(args.maze, **config_values(args, "SMMConfig"))
+
+
+def _settings_error(build: Callable[[argparse.Namespace], Any]) -> Callable[[argparse.Namespace], str | None]:
+    """A parser check: the message of the ValueError that building a stage config from the flags raises (so
+    flags that are fine one by one but not together are refused before any work starts)."""
+    def check(args: argparse.Namespace) -> str | None:
+        try:
+            build(args)
+        except ValueError as err:
+            return str(err)
+        return None
+    return check
 
 
 def metra_parser(description: str | None = None) -> RecipeArgumentParser:
     """Flags of ``recipes/metra.py``."""
-    return make_parser(description, ["RunOptions", "MetraOptions", "MetraConfig"])
+    p = make_parser(description, ["RunOptions", "MetraOptions", "MetraConfig"])
+    p.add_check(_settings_error(lambda a: build_config(a, "MetraConfig")))
+    return p
 
 
 #: The downstream recipe's budget, 10 epochs x 10 batches x 50 episodes (1M maze steps at 4 calls of 50 steps),

@@ -161,6 +161,12 @@ def test_config_refuses_bad_settings():
         MetraConfig(steps_per_epoch=1000)
     with pytest.raises(ValueError, match="num_skills >= 2"):
         MetraConfig(num_skills=1)
+    from edl_torchrl.cli import RecipeArgumentError, check_args
+
+    with pytest.raises(RecipeArgumentError, match="multiple of num_envs"):  # refused by the parser, before any work
+        check_args("metra", ["--steps-per-epoch", "1000"])
+    with pytest.raises(RecipeArgumentError, match="invalid choice"):
+        check_args("metra", ["--skill-kind", "fuzzy"])
     assert MetraConfig(skill_kind="continuous", skill_dim=3).skill_width == 3
     assert MetraConfig(num_skills=7).skill_width == 7
 
@@ -221,5 +227,11 @@ def test_recipe_writes_edl_keys_resumes_and_extends(tmp_path):
     for name in ("skills.png", "phi.png", "curves.png", "metra_modules.pt", "metrics.json"):
         assert (tmp_path / "run" / name).exists(), name
     assert main(flags) == final  # finished: read back, nothing trained
+    from edl_torchrl.pipelines.trained import load_skills
+
+    skills = load_skills(tmp_path / "run")  # what recipes/downstream.py calls
+    assert skills.recipe == "metra" and skills.skill_ids == [0, 1, 2]
+    again = rollout_skills(skills.actor, skills.env, rollouts_per_skill=4, start_state="center", seed=0)
+    assert again.positions.shape == (3, 4, 51, 2)
     extended = main([*flags[:3], "2", *flags[4:]])
     assert extended["epoch"] == 2 and extended["env_steps"] == 5000

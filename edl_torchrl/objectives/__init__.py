@@ -4,7 +4,7 @@ from edl_torchrl.objectives.sibling_rivalry import SR_HIDDEN_SIZES, SiblingOutco
 from edl_torchrl.objectives.vqvae import VQVAELoss
 from edl_torchrl.objectives.smm import FusedSACLoss, VAELoss
 from edl_torchrl.objectives.soft_update import LeafSoftUpdate
-from edl_torchrl.objectives.metra import MetraLoss
+from edl_torchrl.objectives.metra import MetraLoss, step_constraint
 
 __all__ = [
     "DiscriminatorLoss",
@@ -18,4 +18,5 @@ __all__ = [
     "FusedSACLoss",
     "LeafSoftUpdate",
     "MetraLoss",
+    "step_constraint",
 ]

@@ -17,7 +17,24 @@ from torch import nn
 
 from edl_torchrl.rewards.metra import MetraReward
 
-__all__ = ["MetraLoss"]
+__all__ = ["MetraLoss", "step_constraint"]
+
+
+def step_constraint(steps: torch.Tensor, log_dual: torch.Tensor, slack: float) -> dict[str, torch.Tensor]:
+    """The constraint ``||phi(s') - phi(s)|| <= 1`` on ``steps = phi(s') - phi(s)`` ``[B, d]`` by dual gradient
+    descent: ``phi_term`` (add it to phi's loss; lambda held fixed), ``loss_dual`` (lambda's loss; phi held
+    fixed), ``dual_lambda`` and ``constraint_violation`` (share of steps longer than 1 + 10 eps)."""
+    squared = steps.pow(2).sum(-1)
+    penalty = (1.0 - squared).clamp(max=slack)
+    dual = log_dual.exp()
+    return {"phi_term": -(dual.detach() * penalty).mean(), "loss_dual": log_dual * penalty.detach().mean(),
+            "dual_lambda": dual.detach(),
+            "constraint_violation": (squared.detach().sqrt() > 1.0 + 10 * slack).float().mean()}
+
+
+def _check_dual(dual_init: float, slack: float) -> None:
+    if dual_init <= 0 or slack < 0:
+        raise ValueError(f"dual_init must be > 0 and slack >= 0, got {dual_init} and {slack}")
 
 
 class MetraLoss(nn.Module):
@@ -32,8 +49,7 @@ class MetraLoss(nn.Module):
 
     def __init__(self, reward: MetraReward, *, dual_init: float = 30.0, slack: float = 1e-3) -> None:
         super().__init__()
-        if dual_init <= 0 or slack < 0:
-            raise ValueError(f"dual_init must be > 0 and slack >= 0, got {dual_init} and {slack}")
+        _check_dual(dual_init, slack)
         self.reward, self.slack = reward, float(slack)
         self.log_dual = nn.Parameter(torch.tensor(math.log(dual_init)))
 
@@ -44,11 +60,7 @@ class MetraLoss(nn.Module):
     def forward(self, td: TensorDictBase) -> TensorDict:
         steps = self.reward.phi_steps(td)
         objective = (steps * self.reward.directions(td)).sum(-1)
-        squared = steps.pow(2).sum(-1)
-        penalty = (1.0 - squared).clamp(max=self.slack)
-        dual = self.log_dual.exp()
-        loss_phi = -(objective + dual.detach() * penalty).mean()
-        loss_dual = self.log_dual * penalty.detach().mean()
-        violation = (squared.detach().sqrt() > 1.0 + 10 * self.slack).float().mean()
-        return TensorDict(loss_phi=loss_phi, loss_dual=loss_dual, dual_lambda=dual.detach(),
-                          phi_objective=objective.detach().mean(), constraint_violation=violation)
+        constraint = step_constraint(steps, self.log_dual, self.slack)
+        return TensorDict(loss_phi=-objective.mean() + constraint["phi_term"], loss_dual=constraint["loss_dual"],
+                          dual_lambda=constraint["dual_lambda"], phi_objective=objective.detach().mean(),
+                          constraint_violation=constraint["constraint_violation"])

@@ -1,4 +1,4 @@
-"""Trained skills from a finished run directory of the EDL or MI recipes, rebuilt from what the run recorded.
+"""Trained skills from a finished run directory of the EDL, MI or METRA recipes, rebuilt from what the run recorded.
 
 ``load_skills(run_dir)`` returns the policy, a template env whose ``SkillPrior`` gives it the skill inputs
 it was trained on, the skills to roll out, the maze and (EDL) the skill layout, so figures, diagnostics and
@@ -22,6 +22,7 @@ __all__ = ["TrainedSkills", "load_skills"]
 
 EDL_RECIPES = ("edl", "edl_bottleneck", "edl_whole_maze")
 MI_RECIPES = ("reverse_mi", "forward_mi")
+METRA_RECIPES = ("metra",)
 
 
 @dataclasses.dataclass
@@ -55,15 +56,17 @@ def load_skills(run_dir: str | Path, device="cpu") -> TrainedSkills:
         raise InputError(f"{run_dir} is not a run directory of the EDL or MI recipes (no {RunDir.CONFIG})")
     run = RunDir(run_dir)
     settings = run.read_config().get("run")
-    if not settings or settings.get("recipe") not in EDL_RECIPES + MI_RECIPES:
+    if not settings or settings.get("recipe") not in EDL_RECIPES + MI_RECIPES + METRA_RECIPES:
         recipe = (settings or {}).get("recipe")
-        raise InputError(f"{run_dir} is a run of recipe {recipe!r}, not of an EDL or MI recipe (skills)")
+        raise InputError(f"{run_dir} is a run of recipe {recipe!r}, not of an EDL, MI or METRA recipe (skills)")
     if not run.stage_done("evaluate"):
         raise InputError(f"{run_dir} has not finished (no 'evaluate' stage in stages.json): run its recipe again "
                          "with the same flags to finish it")
     recipe = settings["recipe"]
     if recipe in EDL_RECIPES:
         return _edl_skills(run_dir, settings, device)
+    if recipe in METRA_RECIPES:
+        return _metra_skills(run_dir, settings, device)
     options = settings["MIOptions"]
     maze = get_maze(options["maze"], device=device)
     result = LearnResult.load(run_dir / "learn", map_location=device)
@@ -89,3 +92,17 @@ def _edl_skills(run_dir: Path, settings: dict, device) -> TrainedSkills:
                          layout.skill_prior(seed=0, only_used=only_used, device=device))
     skill_ids = layout.used_codes if only_used else list(range(layout.num_codes))
     return TrainedSkills(result.actor.eval(), env, skill_ids, maze, settings["recipe"], settings, layout, result)
+
+
+def _metra_skills(run_dir: Path, settings: dict, device) -> TrainedSkills:
+    """METRA's actor from ``metra_modules.pt``; continuous skills are called along their evaluation directions."""
+    import torch
+
+    from edl_torchrl.stages.metra import MetraConfig, MetraLearner, make_metra_env
+
+    config = MetraConfig(**settings["MetraConfig"])
+    maze = get_maze(settings["MetraOptions"]["maze"], device=device)
+    learner = MetraLearner(config, device=device)
+    learner.load_state_dict(torch.load(run_dir / "metra_modules.pt", map_location=device, weights_only=True))
+    env = make_metra_env(maze, config, 1, device, 0)
+    return TrainedSkills(learner.actor.eval(), env, list(range(config.num_skills)), maze, "metra", settings)
