@@ -148,6 +148,7 @@ FLAGS: list[Flag] = [
     _F("MIOptions", "skills", "--num-skills", "number of skills K", minimum=2),
     _F("SMMOptions", "maze", "--maze", "maze (short or the original's name)", _mazes),
     _F("MetraOptions", "maze", "--maze", "maze (short or the original's name)", _mazes),
+    _F("MetraOptions", "skills", "--num-skills", "number of skills K", minimum=2),
     _F("DownstreamOptions", "task", "--task", "the sparse-reward task (edl_torchrl.downstream.TASKS)",
        _choices("edl_torchrl.downstream.tasks", "TASKS")),
     _F("DownstreamOptions", "skills", "--skills", "a finished EDL or MI run directory whose skills the "
@@ -182,12 +183,11 @@ FLAGS: list[Flag] = [
        "skill instead of over the batch (an ablation)", switch=True),
     # METRA (MetraConfig)
     _F("MetraConfig", "skill_kind", "--skill-kind", "one-hot skills (phi in R^K) or unit vectors in R^--skill-dim "
-       "(evaluated along --num-skills fixed directions)", lambda: ("discrete", "continuous")),
-    _F("MetraConfig", "num_skills", "--num-skills", "skills K (continuous: the evaluation directions)", minimum=2),
+       "(evaluated along K = --num-skills fixed directions)", lambda: ("discrete", "continuous")),
     _F("MetraConfig", "skill_dim", "--skill-dim", "width of continuous skills and of phi", minimum=1),
-    _F("MetraConfig", "epochs", "--epochs", "training epochs of 125,000 env steps (EDL's budget: 50)", minimum=1),
+    _F("MetraConfig", "epochs", "--epochs", "training epochs (the paper's budget: 50)", minimum=1),
     _F("MetraConfig", "steps_per_epoch", "--steps-per-epoch", "env steps per epoch", minimum=1),
-    _F("MetraConfig", "num_envs", "--parallel-envs", "episodes collected together before each round of updates",
+    _F("MetraConfig", "num_envs", "--collect-episodes", "episodes collected together before each round of updates",
        minimum=1),
     _F("MetraConfig", "updates_per_batch", "--updates-per-batch", "phi + SAC updates after each batch of episodes",
        minimum=1),
@@ -387,7 +387,7 @@ def _settings_error(build: Callable[[argparse.Namespace], Any]) -> Callable[[arg
 def metra_parser(description: str | None = None) -> RecipeArgumentParser:
     """Flags of ``recipes/metra.py``."""
     p = make_parser(description, ["RunOptions", "MetraOptions", "MetraConfig"])
-    p.add_check(_settings_error(lambda a: build_config(a, "MetraConfig")))
+    p.add_check(_settings_error(lambda a: build_config(a, "MetraConfig", num_skills=a.num_skills)))
     return p
 
 

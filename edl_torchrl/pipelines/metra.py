@@ -62,7 +62,7 @@ def run_metra(args) -> dict:
     torch.set_num_threads(1)
     run, options = build_config(args, "RunOptions"), build_config(args, "MetraOptions")
     check_device(run.device)
-    config = build_config(args, "MetraConfig")
+    config = build_config(args, "MetraConfig", num_skills=options.skills)
     maze = get_maze(options.maze, device=run.device)
     name = f"metra_{config.skill_kind}"
     with StageRunner(run.out or f"runs/{name}_{maze.name}_s{run.seed}", run_settings("metra", run, options, config),

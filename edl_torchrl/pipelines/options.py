@@ -80,9 +80,10 @@ class MIOptions:
 
 @dataclass
 class MetraOptions:
-    """The METRA recipe's choices (its stage settings are ``MetraConfig``)."""
+    """The METRA recipe's choices (its stage settings are ``MetraConfig``; ``skills`` is its ``num_skills``)."""
 
     maze: str = "bottleneck"
+    skills: int = 10
 
 
 @dataclass
