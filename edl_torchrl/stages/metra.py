@@ -256,6 +256,8 @@ def _train_epochs(maze, config: MetraConfig, learner: MetraLearner, replay, eval
     from torchrl.envs.utils import ExplorationType
     from tqdm.auto import tqdm
 
+    from edl_torchrl.stages.smm import SMM_STORED_KEYS  # the transition entries SACLoss and the reward read
+
     from edl_torchrl.utils import Interrupted, SectionTimer
 
     remaining = config.total_steps - state.env_steps
@@ -270,7 +272,7 @@ def _train_epochs(maze, config: MetraConfig, learner: MetraLearner, replay, eval
     try:
         for batch in collector:
             with timer("collect"):
-                replay.extend(batch.reshape(-1).select(*_STORED_KEYS, strict=False))
+                replay.extend(batch.reshape(-1).select(*SMM_STORED_KEYS, strict=False))
             state.env_steps += batch.numel()
             if len(replay) >= config.warmup_steps:
                 with timer("update"):
@@ -287,12 +289,6 @@ def _train_epochs(maze, config: MetraConfig, learner: MetraLearner, replay, eval
     finally:
         collector.shutdown()
         bar.close()
-
-
-#: The transition entries the replay buffer keeps (what SACLoss and the METRA reward read).
-_STORED_KEYS = ("observation", "skill", "skill_id", "action", ("next", "observation"), ("next", "skill"),
-                ("next", "skill_id"), ("next", "reward"), ("next", "done"), ("next", "terminated"),
-                ("next", "truncated"))
 
 
 def _end_epoch(config: MetraConfig, learner: MetraLearner, replay, evaluator, recorder, state, run, timer,
