@@ -139,6 +139,9 @@ FLAGS: list[Flag] = [
        "with --distance (0 = off, the original)", minimum=0),
     _F("EDLOptions", "graph_nodes", "--graph-nodes", "explored states kept as nodes of --distance graph "
        "(farthest-point sampled)", minimum=2),
+    _F("EDLOptions", "max_goal_shift", "--max-goal-shift", "--distance graph: a centroid that no explored state "
+       "reaches in one step (decoded inside a wall) moves onto its nearest explored state when it is at most this "
+       "far, and is refused before training otherwise (0 = refuse every such centroid)", minimum=0),
     _F("EDLOptions", "start_curriculum", "--start-curriculum", "share of sr's training pairs that start on their "
        "skill's path through the --distance graph, from near its centroid back to the start over the first half "
        "of training (0 = off, the original; evaluation always starts in the start cell)", minimum=0),

@@ -59,6 +59,45 @@ def test_distance_to_goals_matches_pairwise_and_is_symmetric(graph):
     assert distance.to_goal(states.reshape(8, 8, 2), goal_id.reshape(8, 8)).shape == (8, 8)
 
 
+def test_centroid_inside_a_wall_moves_onto_the_nearest_explored_state(graph, bottleneck):
+    base, states = graph
+    # skill 1 lies 0.2 beyond the outer wall (no state reaches it); skill 3 lies 2.5 beyond it (too far to move)
+    goals = torch.tensor([[0.0, 0.0], [-0.7, 2.0], [9.0, 9.0], [-3.0, 2.0]])
+    distance = base.with_goals(goals)
+    assert torch.equal(distance.table, base.table) and distance.fingerprint == base.fingerprint
+    starts = bottleneck.sample_start(16, generator=torch.Generator().manual_seed(0))
+    with pytest.raises(DisconnectedGoalError, match=r"skill 1 at \(-0\.70, 2\.00\)"):
+        distance.check_reachable(starts, goal_ids=[0, 1, 2])
+    moved, moves = distance.goals_on_explored(states, max_shift=0.5)
+    nearest = states[(states - goals[1]).norm(dim=-1).argmin()]
+    assert [move["skill"] for move in moves] == [1]
+    assert moves[0]["shift"] == pytest.approx(float((nearest - goals[1]).norm()), abs=1e-5)
+    assert moves[0]["shift"] < 0.5
+    assert torch.equal(moved[1], nearest) and int(bottleneck.cell_index(moved[1])) >= 0
+    assert torch.equal(moved[[0, 2, 3]], goals[[0, 2, 3]])
+    relocated = distance.with_goals(moved)
+    relocated.check_reachable(starts, goal_ids=[0, 1, 2])
+    with pytest.raises(DisconnectedGoalError, match=r"skill 3 at \(-3\.00, 2\.00\)"):
+        relocated.check_reachable(starts)
+    assert distance.goals_on_explored(states, max_shift=0.1)[1] == []  # nearer than its shift: nothing moves
+
+
+def test_moved_goals_layout_changes_the_goals_only():
+    import copy
+
+    from edl_torchrl.stages import FixedCentroids, MovedGoals
+
+    layout = FixedCentroids(goals=torch.tensor([[0.0, 0.0], [-0.7, 2.0]]), skill_vectors=torch.randn(2, 4))
+    moves = [{"skill": 1, "from": [-0.7, 2.0], "to": [-0.45, 2.0], "shift": 0.25}]
+    moved = MovedGoals(layout, torch.tensor([[0.0, 0.0], [-0.45, 2.0]]), moves)
+    assert torch.equal(moved.centroids()[1], torch.tensor([-0.45, 2.0])) and moved.reward_model is moved.goals
+    assert moved.num_codes == 2 and moved.used_codes == [0, 1] and torch.equal(moved.codebook(), layout.codebook())
+    assert moved.summary()["moved_goals"] == moves and moved.summary()["centroids"][1] == pytest.approx([-0.45, 2.0])
+    assert torch.equal(copy.deepcopy(moved).centroids(), moved.centroids())
+    with pytest.raises(ValueError, match="do not match"):
+        MovedGoals(layout, torch.zeros(3, 2), moves)
+
+
 def test_unexplored_goal_is_named_before_training(bottleneck):
     # explored states only in the start room: a goal in the top-left room cannot be connected
     states = explore_oracle(bottleneck, 1024, predicate=bottleneck.in_start_room,

@@ -196,6 +196,33 @@ class ExploredGraphDistance(nn.Module):
     def _finite(self, d: Tensor, strict: bool) -> Tensor:
         return d if strict else torch.where(torch.isfinite(d), d, self.far)
 
+    def with_goals(self, goals: Tensor) -> "ExploredGraphDistance":
+        """The same graph (nodes, paths, provenance) with another goal table."""
+        return ExploredGraphDistance(self.nodes, self.table, self._maze(self.nodes.device), goals,
+                                     anchors=self.anchors, step_limit=self.step_limit,
+                                     fingerprint=self.fingerprint, maze_name=self.maze_name)
+
+    def goals_on_explored(self, states: Tensor, max_shift: float = 0.5) -> tuple[Tensor, list[dict]]:
+        """The goal table with every goal that no node reaches in one unobstructed step (a VQ-VAE centroid
+        decoded inside a wall, say) moved onto its nearest explored state of ``states [N, 2]``, when that
+        state lies within ``max_shift``; farther goals stay, for :meth:`check_reachable` to refuse.
+        Returns the goals ``[K, 2]`` and one record per move (skill, from, to, shift)."""
+        goals = self.goals.clone()
+        if goals.shape[0] == 0:
+            return goals, []
+        _, cost = self.anchor(goals, strict=True)
+        unseen = (~torch.isfinite(cost).any(dim=-1)).nonzero().flatten().tolist()
+        if not unseen:
+            return goals, []
+        states = states.reshape(-1, 2).to(goals)
+        gap, nearest = torch.cdist(goals[unseen], states).min(dim=-1)
+        moves = []
+        for k, shift, index in zip(unseen, gap.tolist(), nearest.tolist()):
+            if shift <= max_shift:
+                moves.append({"skill": k, "from": goals[k].tolist(), "to": states[index].tolist(), "shift": shift})
+                goals[k] = states[index]
+        return goals, moves
+
     # ------------------------------------------------------------------ checks
     def check_built_for(self, maze: Maze, states: Tensor | None = None, goals: Tensor | None = None) -> None:
         """Refuse (ValueError) when this distance was built for another maze, explored set or goal table."""

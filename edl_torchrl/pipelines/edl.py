@@ -119,15 +119,20 @@ def skill_layout(options: EDLOptions, maze, runner: StageRunner, run: RunOptions
 
 
 def state_distance(options: EDLOptions, maze, runner: StageRunner, run: RunOptions, layout, smm_states=None):
-    """The whole-maze variant's distance: None for the original (``--distance euclidean`` without
-    ``--shaping``), Euclidean for shaping alone, or a graph over the explored states (``--distance graph``,
-    built once into ``distance/``; the Explore stage runs for it even with ``--centroids``). Refuses, before
-    any training, a saved graph of other states or goals and any skill the graph cannot connect to the start."""
+    """The whole-maze variant's distance and the layout it trains on: None for the original (``--distance
+    euclidean`` without ``--shaping``), Euclidean for shaping alone, or a graph over the explored states
+    (``--distance graph``, built once into ``distance/``; the Explore stage runs for it even with
+    ``--centroids``). With the graph, a centroid no explored state reaches in one step moves onto the nearest
+    explored state (``--max-goal-shift``, said on stderr and in ``metrics.json``). Refuses, before any
+    training, a saved graph of other states or goals and any skill the graph cannot connect to the start."""
+    import sys
+
     from edl_torchrl.distances import EuclideanDistance, ExploredGraphDistance
+    from edl_torchrl.stages import MovedGoals
 
     centroids = layout.centroids()
     if options.distance == "euclidean":
-        return EuclideanDistance(centroids).to(run.device) if options.shaping else None
+        return (EuclideanDistance(centroids).to(run.device) if options.shaping else None), layout
     states = explore_states(options, maze, runner, run, smm_states)["observation"]
 
     def build():
@@ -139,9 +144,17 @@ def state_distance(options: EDLOptions, maze, runner: StageRunner, run: RunOptio
     distance = runner.stage("distance", build,
                             lambda: ExploredGraphDistance.load(runner.run / "distance", maze, states, centroids),
                             **{"nodes": min(options.graph_nodes, states.shape[0])})
+    goals, moves = distance.goals_on_explored(states, options.max_goal_shift) if options.max_goal_shift else (None, [])
+    if moves:
+        for move in moves:
+            print(f"skill {move['skill']}: its centroid ({move['from'][0]:.2f}, {move['from'][1]:.2f}) is one step "
+                  f"from no explored state (inside a wall?); it trains and is evaluated towards the nearest explored "
+                  f"state ({move['to'][0]:.2f}, {move['to'][1]:.2f}), {move['shift']:.2f} away", file=sys.stderr)
+        layout, distance = MovedGoals(layout, goals.cpu(), moves), distance.with_goals(goals)
+        runner.run.update_metrics({"discover": layout.summary()})
     starts = maze.sample_start(256, generator=torch.Generator(device=maze.device).manual_seed(run.seed))
     distance.check_reachable(starts, layout.used_codes if options.skill_prior == "used" else None)
-    return distance.to(run.device)
+    return distance.to(run.device), layout
 
 
 @dataclasses.dataclass
@@ -306,7 +319,7 @@ def run_edl(args, recipe: str = "edl", default_out: str | None = None) -> dict:
             return runner.finished_evaluation()
         times, tic = {}, time.perf_counter()
         layout = skill_layout(options, maze, runner, run, discover_config, inputs)          # 1-2. Explore, Discover
-        distance = state_distance(options, maze, runner, run, layout, inputs.smm_states)    # (whole-maze variant)
+        distance, layout = state_distance(options, maze, runner, run, layout, inputs.smm_states)  # (whole-maze)
         times["discover"] = time.perf_counter() - tic
         learner = build_edl_learner(options, learn_config, maze, layout, run, distance)     # 3. Learn
         result = learn(learner.env, learner.actor, learner.critic, learner.config, run_dir=runner.run,

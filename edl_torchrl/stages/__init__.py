@@ -1,5 +1,5 @@
 """Stages: plain functions taking components and a dataclass config, returning an artifact with save/load."""
-from edl_torchrl.stages.discovery import DiscoverArtifact, DiscoverConfig, FixedCentroids, as_states, discover
+from edl_torchrl.stages.discovery import DiscoverArtifact, DiscoverConfig, FixedCentroids, MovedGoals, as_states, discover
 from edl_torchrl.stages.exploration import (box_prior, check_memmap, explore_oracle, explore_random, load_states,
                                            save_states)
 from edl_torchrl.stages.smm import SMMArtifact, SMMConfig, SMMLearner, explore_smm, make_smm_replay_buffer
@@ -40,6 +40,7 @@ __all__ = [
     "DiscoverArtifact",
     "DiscoverConfig",
     "FixedCentroids",
+    "MovedGoals",
     "as_states",
     "discover",
     "SMMArtifact",

@@ -38,7 +38,7 @@ from edl_torchrl.optim import make_adam
 from edl_torchrl.utils.checkpoint import CHECKPOINT_FILE, read_torch_file
 from edl_torchrl.utils.run import write_json_atomic
 
-__all__ = ["DiscoverConfig", "DiscoverArtifact", "FixedCentroids", "discover", "as_states"]
+__all__ = ["DiscoverConfig", "DiscoverArtifact", "FixedCentroids", "MovedGoals", "discover", "as_states"]
 
 ARTIFACT_NAME = "vqvae.pt"
 LOSS_CURVE_NAME = "loss.json"
@@ -333,6 +333,41 @@ class FixedCentroids:
                 "codebook": "from the file" if self.codebook_seed is None else
                 f"random N(0, {RANDOM_CODE_STD}^2) entries, seed {self.codebook_seed}",
                 "codebook_seed": self.codebook_seed, "dead_codes": []}
+
+
+@dataclass
+class MovedGoals:
+    """A skill layout with some goals moved (onto explored states); every other view is the wrapped layout's.
+
+    The whole-maze variant uses it when a VQ-VAE decodes a centroid inside a wall: no state reaches such a goal,
+    so its skill is trained and evaluated towards the nearest explored state instead
+    (:meth:`~edl_torchrl.distances.ExploredGraphDistance.goals_on_explored`), and ``summary()`` records each move.
+    """
+
+    layout: Any
+    goals: Tensor
+    moves: list[dict]
+
+    def __post_init__(self) -> None:
+        if tuple(self.goals.shape) != tuple(self.layout.centroids().shape):
+            raise ValueError(f"moved goals {tuple(self.goals.shape)} do not match the layout's "
+                             f"{tuple(self.layout.centroids().shape)}")
+
+    def __getattr__(self, name: str) -> Any:
+        if name in ("layout", "goals", "moves"):  # not set yet (copy, unpickling): no recursion
+            raise AttributeError(name)
+        return getattr(self.layout, name)
+
+    def centroids(self) -> Tensor:
+        return self.goals.clone()
+
+    @property
+    def reward_model(self) -> Tensor:
+        """What the EDL goal rewards read: the moved goal table."""
+        return self.goals
+
+    def summary(self) -> dict[str, Any]:
+        return {**self.layout.summary(), "centroids": self.goals.cpu().tolist(), "moved_goals": self.moves}
 
 
 def _as_table(rows: Any, path: Path, what: str, width: int | None = None, min_rows: int = 2) -> Tensor:
