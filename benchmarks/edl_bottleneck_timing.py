@@ -7,7 +7,9 @@ It measures (one thread):
 
 * VQ-VAE: ``discover`` for ``--vqvae-iterations`` steps, scaled to the reference's 50k;
 * one Learn epoch of EDL + Sibling Rivalry (``--updates`` PPO updates of 50 sibling pairs, scaled to the
-  reference's 50 per epoch): collection, reward, GAE, PPO steps, evaluation (the stage's section timers);
+  reference's 50 per epoch): collection, reward, GAE, PPO steps, evaluation (the stage's section timers),
+  eager and with the PPO loss compiled (`--compile-ppo`), each the third epoch of its run so that the compiled
+  loss is warm; the compile cost, paid once per run, is shown apart and added to the compiled total;
 
 and the floors: the bare forward + backward (+ Adam) of the networks involved, in a plain torch loop on
 tensors of the same sizes, without TorchRL or TensorDict (the PPO floor is the two 3 x 128 MLPs on one
@@ -99,9 +101,7 @@ def main(argv=None) -> None:
     torch.set_num_threads(1)
 
     from edl_torchrl.envs import get_maze
-    from edl_torchrl.pipelines import EDLOptions, RunOptions
-    from edl_torchrl.pipelines.edl import build_edl_learner
-    from edl_torchrl.stages import DiscoverConfig, LearnConfig, discover, explore_oracle, learn
+    from edl_torchrl.stages import DiscoverConfig, LearnConfig, discover, explore_oracle
 
     maze = get_maze("bottleneck")
     states = explore_oracle(maze, 4096, generator=torch.Generator().manual_seed(0))
@@ -122,11 +122,54 @@ def main(argv=None) -> None:
         rows.append((f"VQ-VAE fit, compiled (incl. {compile_cost:.0f} s compile)", compile_cost + step * 50_000,
                      rows[-1][2], "per run"))
 
-    learner = build_edl_learner(EDLOptions(maze="bottleneck"), LearnConfig(epochs=1, updates_per_epoch=args.updates,
-                                                                           progress=False), maze, artifact, RunOptions())
-    env, actor, critic, source, config = learner.env, learner.actor, learner.critic, learner.source, learner.config
-    sizes = []
-    original_collect = source.collect
+    sections, sizes = {}, []
+    for compiled in (False, True):
+        sections[compiled], compile_cost = learn_sections(maze, artifact, args.updates, compiled, sizes)
+    defaults = LearnConfig()
+    minibatch = int(sum(sizes) / len(sizes)) // defaults.num_minibatches
+    steps_per_epoch = 50 * defaults.ppo_epochs * defaults.num_minibatches
+    floors = {"collect": collection_floor(maze) * 50, "ppo": ppo_floor(minibatch) * steps_per_epoch}
+    names = {"collect": "collection (50 x 100 episodes)", "reward": "reward (SR terminal)", "gae": "GAE",
+             "ppo": f"PPO ({steps_per_epoch} steps, minibatch {minibatch})",
+             "eval": "evaluation (coverage + 20 SR pairs)"}
+    for key, name in names.items():
+        rows.append((name, sections[False][key], floors.get(key, 0.0), "per epoch"))
+        if key == "ppo":
+            rows.append((f"PPO, --compile-ppo ({compile_cost:.0f} s compile once)", sections[True][key],
+                         floors[key], "per epoch, compiled"))
+    per_epoch = {compiled: sum(sections[compiled].values()) for compiled in (False, True)}
+    floor_epoch = sum(floors.values())
+    total = {compiled: per_epoch[compiled] * args.epochs + rows[0][1] + (compile_cost if compiled else 0.0)
+             for compiled in (False, True)}
+
+    print(f"\nEDL+SR bottleneck timing (1 thread; {args.updates} updates timed, scaled to 50 per epoch)")
+    print(f"{'section':48s} {'measured s':>11s} {'floor s':>9s} {'x floor':>8s}")
+    for name, measured, floor, unit in rows:
+        ratio = f"{measured / floor:8.1f}" if floor > 0 else "       -"
+        print(f"{name:48s} {measured:11.2f} {floor:9.2f} {ratio}   {unit}")
+    for compiled, label in ((False, "eager"), (True, "--compile-ppo")):
+        print(f"{'Learn epoch, ' + label:48s} {per_epoch[compiled]:11.2f} {floor_epoch:9.2f} "
+              f"{per_epoch[compiled] / floor_epoch:8.1f}")
+    print(f"paper budget ({args.epochs} epochs + VQ-VAE): --compile-ppo {total[True] / 60:.1f} min, "
+          f"eager {total[False] / 60:.1f} min (floor {(floor_epoch * args.epochs + rows[0][2]) / 60:.1f} min; "
+          "the original: ~3.9 h)")
+
+
+#: Learn epochs run before the timed one (a compiled loss compiles, then recompiles once, in them).
+WARM_EPOCHS = 2
+
+
+def learn_sections(maze, artifact, updates: int, compiled: bool, sizes: list[int]) -> tuple[dict[str, float], float]:
+    """Seconds per section of one Learn epoch (the last of ``WARM_EPOCHS + 1``, so a compiled loss is warm:
+    Sibling Rivalry's batches vary in size, and the loss recompiles once for a dynamic batch dimension),
+    scaled to 50 updates, and the one-off compile cost (the earlier epochs' PPO time beyond the last's)."""
+    from edl_torchrl.pipelines import EDLOptions, RunOptions
+    from edl_torchrl.pipelines.edl import build_edl_learner
+    from edl_torchrl.stages import LearnConfig, learn
+
+    config = LearnConfig(epochs=WARM_EPOCHS + 1, updates_per_epoch=updates, progress=False, compile=compiled)
+    learner = build_edl_learner(EDLOptions(maze="bottleneck"), config, maze, artifact, RunOptions())
+    source, original_collect = learner.source, learner.source.collect
 
     def collect(policy):
         batch = original_collect(policy)
@@ -134,32 +177,12 @@ def main(argv=None) -> None:
         return batch
 
     source.collect = collect
-    result = learn(env, actor, critic, config, **learner.learn_kwargs())
-    timings = result.timings
-    scale = 50 / args.updates  # to a reference epoch of 50 updates
-    minibatch = int(sum(sizes) / len(sizes)) // config.num_minibatches
-    steps_per_epoch = 50 * config.ppo_epochs * config.num_minibatches
-    rows += [
-        ("collection (50 x 100 episodes)", timings.get("collect", 0.0) * scale,
-         collection_floor(maze) * 50, "per epoch"),
-        ("reward (SR terminal)", timings.get("reward", 0.0) * scale, 0.0, "per epoch"),
-        ("GAE", timings.get("gae", 0.0) * scale, 0.0, "per epoch"),
-        (f"PPO ({steps_per_epoch} steps, minibatch {minibatch})", timings.get("ppo", 0.0) * scale,
-         ppo_floor(minibatch) * steps_per_epoch, "per epoch"),
-        ("evaluation (coverage + 20 SR pairs)", timings.get("eval", 0.0), 0.0, "per epoch"),
-    ]
-    per_epoch = sum(t for name, t, _, unit in rows if unit == "per epoch")
-    floor_epoch = sum(f for name, _, f, unit in rows if unit == "per epoch")
-    total = per_epoch * args.epochs + rows[0][1]
-
-    print(f"\nEDL+SR bottleneck timing (1 thread; {args.updates} updates timed, scaled to 50 per epoch)")
-    print(f"{'section':42s} {'measured s':>11s} {'floor s':>9s} {'x floor':>8s}")
-    for name, measured, floor, unit in rows:
-        ratio = f"{measured / floor:8.1f}" if floor > 0 else "       -"
-        print(f"{name:42s} {measured:11.2f} {floor:9.2f} {ratio}   {unit}")
-    print(f"{'Learn epoch':42s} {per_epoch:11.2f} {floor_epoch:9.2f} {per_epoch / floor_epoch:8.1f}")
-    print(f"paper budget ({args.epochs} epochs + VQ-VAE): {total / 60:.1f} min "
-          f"(floor {(floor_epoch * args.epochs + rows[0][2]) / 60:.1f} min; the original: ~3.9 h)")
+    history = learn(learner.env, learner.actor, learner.critic, learner.config, **learner.learn_kwargs()).history
+    scale = 50 / updates  # to a reference epoch of 50 updates
+    sections = {key: history[-1].get(f"time_{key}", 0.0) * (1.0 if key == "eval" else scale)
+                for key in ("collect", "reward", "gae", "ppo", "eval")}
+    last = history[-1]["time_ppo"]
+    return sections, max(sum(epoch["time_ppo"] - last for epoch in history[:-1]), 0.0)
 
 
 if __name__ == "__main__":

@@ -3,10 +3,12 @@ side by side in one run (one thread).
 
     python benchmarks/ppo_update_compile.py                  # 3 interleaved rounds of 3 updates per arm
     python benchmarks/ppo_update_compile.py --rounds 5
+    python benchmarks/ppo_update_compile.py --varying     # batches of 41-50 episodes, as Sibling Rivalry's vary
 
 Both arms update copies of the same actor and critic (EDL's Beta policy and value net, 10 skills) on the same
 batch of bottleneck episodes with TorchRL's ``ClipPPOLoss`` at the reference settings; the compiled arm's first
-update, which compiles, is timed on its own. Rounds alternate arms so that a busy machine slows both alike, and
+update, which compiles, is timed on its own (with ``--varying``, the warm-up pass over every batch size, in
+which the loss recompiles once for a dynamic batch dimension). Rounds alternate arms so that a busy machine slows both alike, and
 the best round of each is kept.
 """
 from __future__ import annotations
@@ -29,7 +31,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds per arm (the best is kept)")
     parser.add_argument("--updates", type=int, default=3, help="PPO updates per round")
+    parser.add_argument("--varying", action="store_true", help="batch sizes that vary from update to update")
     return parser.parse_args(argv)
+
+
+#: Episodes per batch with ``--varying``: Sibling Rivalry keeps a varying number of the 50 collected per update.
+VARYING_EPISODES = (50, 46, 43, 48, 41, 45, 49, 44)
 
 
 def ppo_batch(skills: int = 10):
@@ -57,18 +64,20 @@ def main(argv=None) -> None:
     args = parse_args(argv)
     torch.set_num_threads(1)
     actor, critic, batch = ppo_batch()
+    batches = [batch[:n] for n in VARYING_EPISODES] if args.varying else [batch]
     updaters = {}
     for name, compile_ppo in (("eager", False), ("compiled", True)):
         updaters[name] = make_updater(copy.deepcopy(actor), copy.deepcopy(critic), compile_ppo)
         tic = time.perf_counter()
-        updaters[name].update(batch.clone())
-        print(f"{name}: first update {time.perf_counter() - tic:.2f} s")
+        for each in batches:
+            updaters[name].update(each.clone())
+        print(f"{name}: first {len(batches)} update(s) {time.perf_counter() - tic:.2f} s")
     best = {name: float("inf") for name in updaters}
     for _ in range(args.rounds):
         for name, updater in updaters.items():
             tic = time.perf_counter()
-            for _ in range(args.updates):
-                updater.update(batch.clone())
+            for i in range(args.updates):
+                updater.update(batches[i % len(batches)].clone())
             best[name] = min(best[name], (time.perf_counter() - tic) / args.updates)
     print(f"{'arm':10s} {'s per update (40 steps)':>24s} {'x eager':>8s} {'50 updates (one epoch)':>24s}")
     for name, seconds in best.items():

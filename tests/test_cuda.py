@@ -131,3 +131,33 @@ def test_graph_distance_and_whole_maze_rewards_on_cuda():
                     [2], device=CUDA)
     out = reward(td)
     assert out.device.type == "cuda" and torch.isfinite(out).all()
+
+
+def test_compiled_ppo_update_on_cuda():
+    """The compiled PPO loss (padded minibatches) on the GPU moves the parameters as eager does."""
+    import copy
+
+    from edl_torchrl.stages import PPOUpdater
+    from edl_torchrl.stages.learn_components import CompiledLoss, make_ppo_loss
+
+    env = TransformedEnv(PointMazeEnv("square", num_envs=8, device=CUDA, seed=0), SkillPrior(4, seed=0, device=CUDA))
+    torch.manual_seed(0)
+    actor, critic = make_beta_actor(2, 4, device=CUDA), make_value_critic(2 + 4, device=CUDA)
+    with torch.no_grad():
+        batch = env.rollout(10, actor, break_when_any_done=False)
+        critic(batch)
+    generator = torch.Generator(device=CUDA).manual_seed(0)
+    batch.set("advantage", torch.randn(batch.shape + (1,), generator=generator, device=CUDA))
+    batch.set("value_target", torch.randn(batch.shape + (1,), generator=generator, device=CUDA))
+    params = []
+    for compiled in (False, True):
+        a, c = copy.deepcopy(actor), copy.deepcopy(critic)
+        updater = PPOUpdater(make_ppo_loss(a, c, LearnConfig()), a, c, lr=1e-3, eps=1e-8, adam="torch", epochs=2,
+                             minibatches=4, generator=torch.Generator(device=CUDA).manual_seed(0), device=CUDA,
+                             compile=compiled)
+        updater.update(batch.clone())
+        if compiled:
+            assert isinstance(updater._forward, CompiledLoss) and not updater._forward.eager
+        params.append([*a.parameters(), *c.parameters()])
+    for p, q in zip(*params):
+        torch.testing.assert_close(q, p, rtol=1e-3, atol=1e-4)

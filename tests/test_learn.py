@@ -330,8 +330,10 @@ def test_max_importance_ratio_bounds_the_push_of_a_sample_whose_ratio_has_grown(
     assert float(capped / uncapped) == pytest.approx(3.0 / math.exp(5.0), rel=1e-3)
 
 
-def test_compiled_ppo_loss_updates_as_eager_does():
+def test_compiled_ppo_loss_updates_as_eager_does(cpu_compile):
     import copy
+
+    from edl_torchrl.stages.learn_components import CompiledLoss
 
     config, actor, critic, batch = _ppo_batch()
     runs = []
@@ -339,6 +341,8 @@ def test_compiled_ppo_loss_updates_as_eager_does():
         a, c = copy.deepcopy(actor), copy.deepcopy(critic)
         updater = _updater(a, c, config, compile=compiled)
         metrics = [updater.update(batch.clone()) for _ in range(2)]  # 32 steps
+        if compiled:  # the compiled path did run compiled, not its eager fallback
+            assert isinstance(updater._forward, CompiledLoss) and not updater._forward.eager
         runs.append((a, c, metrics[-1]))
     (eager_actor, eager_critic, eager), (comp_actor, comp_critic, comp) = runs
     for p, q in zip([*eager_actor.parameters(), *eager_critic.parameters()],
@@ -346,5 +350,10 @@ def test_compiled_ppo_loss_updates_as_eager_does():
         torch.testing.assert_close(q, p, rtol=1e-4, atol=1e-5)
     moved = max(float((p - q).detach().abs().max()) for p, q in zip(eager_actor.parameters(), actor.parameters()))
     assert moved > 1e-3  # the updates did move the policy
-    for key in ("loss_objective", "loss_critic", "entropy", "kl_approx"):
+    # 20-row minibatches run padded to 64 rows: the losses are the real rows' mean, as eager
+    assert updater._forward._sizes == {64}
+    for key in ("loss_objective", "loss_critic", "loss_entropy"):
         assert float(comp[key]) == pytest.approx(float(eager[key]), rel=1e-3, abs=1e-5), key
+    for key in ("entropy", "kl_approx"):  # diagnostics over the padded rows: a repeated row counts twice
+        assert float(comp[key]) == pytest.approx(float(eager[key]), rel=0.05), key
+

@@ -7,6 +7,7 @@ updater=MyUpdater(...))`` or ``learn(..., updater=...)``).
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 import sys
 import time
@@ -324,35 +325,72 @@ class PPOUpdater:
         return {"loss_module": self.loss_module, "optimizer": self.optimizer}
 
 
+#: A compiled loss sees its minibatches padded up to a multiple of this many rows. Sibling Rivalry's batches
+#: vary in size from update to update; padded, they compile a handful of static graphs (each once) instead of
+#: one dynamic-shape graph, which on CPU runs slower than eager.
+PAD_ROWS = 64
+
+
 class CompiledLoss:
     """``loss_module`` through ``torch.compile``, called as the module is.
 
-    The first call compiles (its time is printed, one line on stderr; Inductor caches the result on disk, so a
-    second run starts faster). Where compiling fails there (no C++ compiler, an op Inductor cannot lower), one
-    line says so and every call runs eager; a failure after the first call is raised.
+    A loss that averages its samples (TorchRL's ``reduction="mean"``, as ``ClipPPOLoss``) is compiled in its
+    per-sample form (a shallow copy with ``reduction="none"``, the same parameters) on minibatches padded to a
+    multiple of :data:`PAD_ROWS` rows by repeating rows; its ``loss_*`` terms are then the mean over the real
+    rows only, the same values as eager. Its diagnostics (``kl_approx``, ``clip_fraction``, ...) count the
+    repeated rows twice. Other losses are compiled as they are.
+
+    Each new minibatch size compiles once (its time is printed, one line on stderr; Inductor caches the
+    result on disk, so a second run starts faster). Where the first compile fails (no C++ compiler, an op
+    Inductor cannot lower), one line says so and every call runs eager; a later failure is raised.
     """
 
-    def __init__(self, loss_module: LossModule) -> None:
+    def __init__(self, loss_module: LossModule, pad_rows: int | None = PAD_ROWS) -> None:
         self.loss_module = loss_module
-        self._compiled = torch.compile(loss_module)
-        self._first_call = True
+        self.pad_rows = pad_rows if pad_rows and getattr(loss_module, "reduction", None) == "mean" else None
+        target = loss_module
+        if self.pad_rows:
+            target = copy.copy(loss_module)  # shares the submodules and parameters
+            target.reduction = "none"
+        self._compiled = torch.compile(target, dynamic=False)
+        self._sizes: set[int] = set()
         self.eager = False
 
     def __call__(self, batch: TensorDictBase) -> TensorDictBase:
         if self.eager:
             return self.loss_module(batch)
-        if not self._first_call:
+        if self.pad_rows is None:
+            return self._run(batch)
+        rows = batch.shape[0]
+        padded = -(-rows // self.pad_rows) * self.pad_rows
+        positions = torch.arange(padded, device=batch.device)
+        out = self._run(batch[positions % rows] if padded != rows else batch)
+        if self.eager:
+            return out
+        weight = (positions < rows).to(torch.get_default_dtype()) / rows
+        for key, value in list(out.items()):
+            if key.startswith("loss_"):
+                out.set(key, (value * weight.reshape(-1, *([1] * (value.ndim - 1))).to(value.dtype)).sum())
+        return out
+
+    def _run(self, batch: TensorDictBase) -> TensorDictBase:
+        size = batch.shape[0]
+        if size in self._sizes:
             return self._compiled(batch)
-        self._first_call = False
+        first = not self._sizes
+        self._sizes.add(size)
         start = time.perf_counter()
         try:
             out = self._compiled(batch)
-        except Exception as err:  # noqa: BLE001 - any compile failure falls back to eager, said once
+        except Exception as err:  # noqa: BLE001 - a failure to compile at all falls back to eager, said once
+            if not first:
+                raise
             self.eager = True
             print(f"learn: torch.compile failed ({type(err).__name__}: {str(err).splitlines()[0][:120]}); PPO "
                   "runs eager", file=sys.stderr)
             return self.loss_module(batch)
-        print(f"learn: PPO loss compiled in {time.perf_counter() - start:.1f} s", file=sys.stderr)
+        print(f"learn: PPO loss compiled for {size}-row minibatches in {time.perf_counter() - start:.1f} s",
+              file=sys.stderr)
         return out
 
 
