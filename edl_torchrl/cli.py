@@ -132,6 +132,9 @@ FLAGS: list[Flag] = [
        "xmin,xmax,ymin,ymax feed the Discover stage (oracle: rejection sampling; SMM: filtered), so every skill's "
        "goal lies there"),
     _F("EDLOptions", "skills", "--num-skills", "number of skills K", minimum=2),
+    _F("EDLOptions", "discover", "--discover", "the Discover stage's model of the explored states: vqvae (EDL) or "
+       "kmeans (goals from k-means, random skill vectors); the registry is edl_torchrl.stages.layouts",
+       _choices("edl_torchrl.stages.layouts", "DISCOVERY_METHODS")),
     _F("EDLOptions", "distance", "--distance", "the distance of sr's terminal term, its inclusion rule and "
        "--shaping: euclidean (the original) or graph (shortest paths through the explored states, one env step "
        "per edge: it goes around walls)", lambda: ("euclidean", "graph")),
@@ -338,6 +341,10 @@ def edl_parser(description: str | None = None, **defaults: Any) -> RecipeArgumen
                 if a.guide and (a.reward != "sr" or a.distance != "graph") else None)
     p.add_check(lambda a: "--num-skills sets the VQ-VAE's codes; --centroids gives the skills itself"
                 if a.centroids is not None and a.num_skills != 10 else None)
+    p.add_check(lambda a: "--discover fits the goals; --centroids gives them itself"
+                if a.centroids is not None and a.discover != "vqvae" else None)
+    p.add_check(lambda a: "--reward posterior needs a VQ-VAE's encoder: use it with --discover vqvae"
+                if a.reward == "posterior" and a.discover != "vqvae" else None)
     return p
 
 

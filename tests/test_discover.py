@@ -112,3 +112,42 @@ def test_resume_after_interruption_loses_nothing(tmp_path, monkeypatch):
 def test_bad_config():
     with pytest.raises(ValueError):
         discover(_states(), DiscoverConfig(num_iterations=0), progress=False)
+
+
+def test_kmeans_finds_separated_clusters_with_goals_on_explored_states():
+    from edl_torchrl.stages import discover_kmeans
+
+    generator = torch.Generator().manual_seed(0)
+    means = torch.tensor([[0.0, 0.0], [6.0, 0.0], [0.0, 6.0]])
+    states = (means.repeat_interleave(200, 0) + 0.3 * torch.randn(600, 2, generator=generator))
+    layout = discover_kmeans(states, TINY, seed=4, progress=False)
+    order = torch.cdist(means, layout.goals).argmin(-1)
+    assert sorted(order.tolist()) == [0, 1, 2]  # one goal per cluster
+    assert (layout.goals[order] - means).norm(dim=-1).max() < 0.3
+    assert sorted(layout.code_usage) == [200, 200, 200] and layout.dead_codes == []
+    assert all(bool((states == goal).all(-1).any()) for goal in layout.goals)  # every goal is an explored state
+    assert layout.codebook().shape == (3, TINY.code_size)
+    again = discover_kmeans(states, TINY, seed=4, progress=False)
+    assert torch.equal(again.goals, layout.goals) and torch.equal(again.codebook(), layout.codebook())
+
+
+def test_every_layout_declares_the_skill_layout_contract(tmp_path):
+    from edl_torchrl.cli import check_args
+    from edl_torchrl.envs import get_maze
+    from edl_torchrl.stages import (DISCOVERY_METHODS, FixedCentroids, MovedGoals, SkillLayout, discover_kmeans,
+                                    discovery_method, explore_oracle)
+
+    maze = get_maze("square")
+    states = explore_oracle(maze, 256, generator=torch.Generator().manual_seed(0))
+    fixed = FixedCentroids(goals=torch.zeros(3, 2), skill_vectors=torch.zeros(3, 4))
+    layouts = [discover(states, TINY, seed=0, progress=False), fixed, MovedGoals(fixed, torch.ones(3, 2), []),
+               discover_kmeans(states, TINY, run_dir=tmp_path / "km", seed=0, progress=False)]
+    assert all(isinstance(layout, SkillLayout) for layout in layouts)
+    assert not isinstance(object(), SkillLayout)
+    loaded = discovery_method("kmeans").load(tmp_path / "km", "cpu")
+    assert torch.equal(loaded.goals, layouts[-1].goals) and loaded.code_usage == layouts[-1].code_usage
+    # the recipes' --discover takes every registered name
+    assert list(DISCOVERY_METHODS) == ["vqvae", "kmeans"]
+    assert [check_args("edl", ["--discover", name]).discover for name in DISCOVERY_METHODS] == ["vqvae", "kmeans"]
+    with pytest.raises(ValueError, match="unknown discovery method 'spectral'; known: vqvae, kmeans"):
+        discovery_method("spectral")

@@ -217,3 +217,29 @@ def test_a_record_without_a_setting_added_since_as_none_is_the_same_run(tmp_path
     # the same field set is another run, named in the message
     with pytest.raises(RunMismatchError, match=r"LearnConfig.target_kl None -> 0.02"):
         StageRunner(tmp_path / "run", {"LearnConfig": {"lr": 3e-4, "target_kl": 0.02}})
+    # a field added since, at the value under which runs behaved as the older ones (ADDED_SETTINGS): the same run
+    StageRunner(tmp_path / "old", {"EDLOptions": {"maze": "bottleneck"}})
+    with pytest.raises(RunMismatchError, match=r"EDLOptions.discover None -> 'kmeans'"):
+        StageRunner(tmp_path / "old", {"EDLOptions": {"maze": "bottleneck", "discover": "kmeans"}})
+    StageRunner(tmp_path / "old", {"EDLOptions": {"maze": "bottleneck", "discover": "vqvae", "max_goal_shift": 0.5}})
+
+
+def test_kmeans_discovery_runs_through_the_recipe_and_loads_back(tmp_path):
+    from edl_torchrl.cli import RecipeArgumentError, check_args
+    from edl_torchrl.stages import KMeansLayout
+
+    out = tmp_path / "kmeans"
+    final = bottleneck([*TINY, "--discover", "kmeans", "--out", str(out)])
+    layout = torch.load(out / "discover" / "kmeans.pt", weights_only=True)
+    recorded = _metrics(out)["discover"]
+    assert recorded["method"] == "kmeans" and torch.allclose(torch.tensor(recorded["centroids"]), layout["goals"])
+    assert not (out / "discover" / "vqvae.pt").exists() and (out / "discover" / "centroids.png").exists()
+    assert final["num_skills"] == 10 and 0 < final["cell_coverage"] <= 1
+    skills = load_skills(out)  # read through the registry, as recipes/downstream.py reads it
+    assert isinstance(skills.layout, KMeansLayout) and torch.equal(skills.layout.goals, layout["goals"])
+    assert torch.equal(skills.env.transform.embedding.cpu(), layout["skill_vectors"])
+    # flags that cannot go with it are refused before any work
+    for bad in (["--discover", "kmeans", "--centroids", str(ANCHOR)], ["--discover", "kmeans", "--reward", "posterior"],
+                ["--discover", "spectral"]):
+        with pytest.raises(RecipeArgumentError, match="discover"):
+            check_args("edl_bottleneck", bad)

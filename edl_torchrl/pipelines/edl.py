@@ -101,9 +101,11 @@ def explore_states(options: EDLOptions, maze, runner: StageRunner, run: RunOptio
 
 def skill_layout(options: EDLOptions, maze, runner: StageRunner, run: RunOptions, discover_config,
                  inputs: EDLInputs):
-    """Discover: a VQ-VAE fit on the explored states (one code per skill), or a fixed layout
-    (``--centroids``: goals from a file, Explore and Discover skipped)."""
-    from edl_torchrl.stages import FixedCentroids, discover
+    """Discover: a VQ-VAE fit on the explored states (one code per skill; or another ``--discover`` method of
+    :data:`~edl_torchrl.stages.layouts.DISCOVERY_METHODS`), or a fixed layout (``--centroids``: goals from a
+    file, Explore and Discover skipped)."""
+    from edl_torchrl.stages import FixedCentroids
+    from edl_torchrl.stages.layouts import discovery_method
 
     if inputs.layout is not None:
         layout = inputs.layout
@@ -111,7 +113,8 @@ def skill_layout(options: EDLOptions, maze, runner: StageRunner, run: RunOptions
             layout.save_json(runner.run / FixedCentroids.RUN_FILE)  # the run's own copy, read by load_skills
     else:
         states = explore_states(options, maze, runner, run, inputs.smm_states)
-        layout = runner.stage("discover", lambda: discover(
+        fit = discovery_method(options.discover).fit
+        layout = runner.stage("discover", lambda: fit(
             states, discover_config, run_dir=runner.run / "discover", device=run.device, seed=run.seed, maze=maze,
             progress=run.progress))
     runner.run.update_metrics({"discover": layout.summary()})
@@ -147,9 +150,10 @@ def state_distance(options: EDLOptions, maze, runner: StageRunner, run: RunOptio
     goals, moves = distance.goals_on_explored(states, options.max_goal_shift) if options.max_goal_shift else (None, [])
     if moves:
         for move in moves:
-            print(f"skill {move['skill']}: its centroid ({move['from'][0]:.2f}, {move['from'][1]:.2f}) is one step "
-                  f"from no explored state (inside a wall?); it trains and is evaluated towards the nearest explored "
-                  f"state ({move['to'][0]:.2f}, {move['to'][1]:.2f}), {move['shift']:.2f} away", file=sys.stderr)
+            print(f"skill {move['skill']}: no explored state reaches its centroid ({move['from'][0]:.2f}, "
+                  f"{move['from'][1]:.2f}) in one step (inside a wall?); it trains and is evaluated towards the "
+                  f"nearest explored state ({move['to'][0]:.2f}, {move['to'][1]:.2f}), {move['shift']:.2f} away",
+                  file=sys.stderr)
         layout, distance = MovedGoals(layout, goals.cpu(), moves), distance.with_goals(goals)
         runner.run.update_metrics({"discover": layout.summary()})
     starts = maze.sample_start(256, generator=torch.Generator(device=maze.device).manual_seed(run.seed))

@@ -28,6 +28,7 @@ class EDLOptions:
     maze: str = "square"
     reward: str = "sr"
     explore: str = "oracle"
+    discover: str = "vqvae"
     skills: int = 10
     smm_buffer: str | None = None
     smm_epoch: int | None = None

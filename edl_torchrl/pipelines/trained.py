@@ -76,7 +76,8 @@ def load_skills(run_dir: str | Path, device="cpu") -> TrainedSkills:
 
 
 def _edl_skills(run_dir: Path, settings: dict, device) -> TrainedSkills:
-    from edl_torchrl.stages import DiscoverArtifact, FixedCentroids
+    from edl_torchrl.stages import FixedCentroids
+    from edl_torchrl.stages.layouts import discovery_method
 
     options = settings["EDLOptions"]
     maze = get_maze(options["maze"], device=device)
@@ -85,7 +86,7 @@ def _edl_skills(run_dir: Path, settings: dict, device) -> TrainedSkills:
         source = own_copy if own_copy.exists() else options["centroids"]
         layout = FixedCentroids.from_json(source, codebook_seed=options["codebook_seed"], maze=maze)
     else:
-        layout = DiscoverArtifact.load(run_dir / "discover", device=device)
+        layout = discovery_method(options.get("discover", "vqvae")).load(run_dir / "discover", device)
     only_used = options.get("skill_prior", "used") == "used"
     result = LearnResult.load(run_dir / "policy", map_location=device)
     env = TransformedEnv(PointMazeEnv(maze, num_envs=1, device=device),

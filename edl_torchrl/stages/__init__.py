@@ -1,5 +1,7 @@
 """Stages: plain functions taking components and a dataclass config, returning an artifact with save/load."""
 from edl_torchrl.stages.discovery import DiscoverArtifact, DiscoverConfig, FixedCentroids, MovedGoals, as_states, discover
+from edl_torchrl.stages.kmeans import KMeansLayout, discover_kmeans
+from edl_torchrl.stages.layouts import DISCOVERY_METHODS, DiscoveryMethod, SkillLayout, discovery_method
 from edl_torchrl.stages.exploration import (box_prior, check_memmap, explore_oracle, explore_random, load_states,
                                            save_states)
 from edl_torchrl.stages.smm import SMMArtifact, SMMConfig, SMMLearner, explore_smm, make_smm_replay_buffer
@@ -41,6 +43,12 @@ __all__ = [
     "DiscoverConfig",
     "FixedCentroids",
     "MovedGoals",
+    "KMeansLayout",
+    "discover_kmeans",
+    "DISCOVERY_METHODS",
+    "DiscoveryMethod",
+    "SkillLayout",
+    "discovery_method",
     "as_states",
     "discover",
     "SMMArtifact",

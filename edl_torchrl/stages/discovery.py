@@ -35,10 +35,12 @@ from torch import Tensor
 from edl_torchrl.modules.vqvae import VQVAE
 from edl_torchrl.objectives.vqvae import VQVAELoss
 from edl_torchrl.optim import make_adam
+from edl_torchrl.stages.layouts import DiscoveryMethod
 from edl_torchrl.utils.checkpoint import CHECKPOINT_FILE, read_torch_file
 from edl_torchrl.utils.run import write_json_atomic
 
-__all__ = ["DiscoverConfig", "DiscoverArtifact", "FixedCentroids", "MovedGoals", "discover", "as_states"]
+__all__ = ["DiscoverConfig", "DiscoverArtifact", "FixedCentroids", "MovedGoals", "GoalTableLayout", "VQVAE_METHOD", "as_states", "discover",
+           "layout_skill_prior", "usage_skill_probs"]
 
 ARTIFACT_NAME = "vqvae.pt"
 LOSS_CURVE_NAME = "loss.json"
@@ -143,11 +145,11 @@ class DiscoverArtifact:
         return self.vqvae
 
     def skill_probs(self, only_used: bool = True) -> Tensor:
-        return _skill_probs(self.code_usage, only_used).to(self.vqvae.codebook.device)
+        return usage_skill_probs(self.code_usage, only_used).to(self.vqvae.codebook.device)
 
     def skill_prior(self, seed: int | None = None, only_used: bool = True, device: torch.device | str | None = None):
         """``SkillPrior(K, embedding=codebook, probs=codes in use)``: EDL's skill transform for Learn."""
-        return _skill_prior(self, seed, only_used, device if device is not None else self.vqvae.codebook.device)
+        return layout_skill_prior(self, seed, only_used, device if device is not None else self.vqvae.codebook.device)
 
     def summary(self) -> dict[str, Any]:
         """JSON-friendly summary (final loss, usage, dead codes, centroids, time)."""
@@ -207,7 +209,7 @@ class DiscoverArtifact:
         )
 
 
-def _skill_probs(code_usage: list[int], only_used: bool) -> Tensor:
+def usage_skill_probs(code_usage: list[int], only_used: bool) -> Tensor:
     """Prior p(z) over codes: uniform over the codes in use (``only_used``) or over all K codes."""
     mask = torch.ones(len(code_usage))
     if only_used and any(code_usage):
@@ -215,7 +217,8 @@ def _skill_probs(code_usage: list[int], only_used: bool) -> Tensor:
     return mask / mask.sum()
 
 
-def _skill_prior(layout, seed, only_used, device):
+def layout_skill_prior(layout, seed: int | None, only_used: bool, device):
+    """``SkillPrior(K, embedding=skill vectors, probs=skill_probs)`` of any skill layout."""
     from edl_torchrl.transforms import SkillPrior
 
     return SkillPrior(layout.num_codes, probs=layout.skill_probs(only_used).cpu(), embedding=layout.codebook().cpu(),
@@ -227,8 +230,51 @@ def _skill_prior(layout, seed, only_used, device):
 RANDOM_CODE_STD = 0.7
 
 
+class GoalTableLayout:
+    """The :class:`~edl_torchrl.stages.layouts.SkillLayout` views of a layout that is a goal table ``goals [K, 2]``
+    and skill vectors ``skill_vectors [K, D]`` with no model behind them; subclasses give ``code_usage``."""
+
+    goals: Tensor
+    skill_vectors: Tensor
+    code_usage: list[int]
+
+    @property
+    def num_codes(self) -> int:
+        return self.goals.shape[0]
+
+    @property
+    def code_size(self) -> int:
+        return self.skill_vectors.shape[1]
+
+    @property
+    def used_codes(self) -> list[int]:
+        return [k for k, n in enumerate(self.code_usage) if n > 0]
+
+    @property
+    def dead_codes(self) -> list[int]:
+        return [k for k, n in enumerate(self.code_usage) if n == 0]
+
+    @property
+    def reward_model(self) -> Tensor:
+        """What the EDL goal rewards read: the goal table."""
+        return self.goals
+
+    def centroids(self) -> Tensor:
+        return self.goals.clone()
+
+    def codebook(self) -> Tensor:
+        return self.skill_vectors.clone()
+
+    def skill_probs(self, only_used: bool = True) -> Tensor:
+        return usage_skill_probs(self.code_usage, only_used)
+
+    def skill_prior(self, seed: int | None = None, only_used: bool = True, device: torch.device | str | None = None):
+        """``SkillPrior(K, embedding=skill vectors)`` over the skills (in use)."""
+        return layout_skill_prior(self, seed, only_used, device)
+
+
 @dataclass
-class FixedCentroids:
+class FixedCentroids(GoalTableLayout):
     """A skill layout given instead of fitted: goals c_k (and optionally the skill vectors e_k).
 
     Stands in for a :class:`DiscoverArtifact` in the Learn stage (same ``centroids()``, ``codebook()``,
@@ -291,42 +337,8 @@ class FixedCentroids:
                                         "source": self.source, "codebook_seed": self.codebook_seed})
 
     @property
-    def num_codes(self) -> int:
-        return self.goals.shape[0]
-
-    @property
-    def code_size(self) -> int:
-        return self.skill_vectors.shape[1]
-
-    @property
     def code_usage(self) -> list[int]:
-        return [1] * self.num_codes
-
-    @property
-    def used_codes(self) -> list[int]:
-        return list(range(self.num_codes))
-
-    @property
-    def dead_codes(self) -> list[int]:
-        return []
-
-    @property
-    def reward_model(self) -> Tensor:
-        """What the EDL goal rewards read: the centroid table."""
-        return self.goals
-
-    def centroids(self) -> Tensor:
-        return self.goals.clone()
-
-    def codebook(self) -> Tensor:
-        return self.skill_vectors.clone()
-
-    def skill_probs(self, only_used: bool = True) -> Tensor:
-        return _skill_probs(self.code_usage, only_used)
-
-    def skill_prior(self, seed: int | None = None, only_used: bool = True, device: torch.device | str | None = None):
-        """``SkillPrior(K, embedding=skill vectors)``, uniform over the K goals."""
-        return _skill_prior(self, seed, only_used, device)
+        return [1] * self.num_codes  # every given goal is a skill in use
 
     def summary(self) -> dict[str, Any]:
         return {"source": self.source, "centroids": self.goals.tolist(), "code_size": self.code_size,
@@ -566,3 +578,7 @@ def _write_outputs(artifact: DiscoverArtifact, data: Tensor, maze, run_path: Pat
     if maze is not None:
         _save_figures(artifact, data, maze, run_path, seed)
     artifact.save(run_path / ARTIFACT_NAME)
+
+
+#: The VQ-VAE as a discovery method (``--discover vqvae``, the default).
+VQVAE_METHOD = DiscoveryMethod(fit=discover, load=DiscoverArtifact.load, help="a VQ-VAE, one code per skill (EDL)")

@@ -27,13 +27,18 @@ from typing import Any, TypeVar
 
 from edl_torchrl.utils.run import RefusedError, RunDir, to_jsonable
 
-__all__ = ["BUDGETS", "LOCK_FILE", "NOT_RESULT_SETTINGS", "PRELUDE_FILES", "RunLockedError", "RunMismatchError",
+__all__ = ["ADDED_SETTINGS", "BUDGETS", "LOCK_FILE", "NOT_RESULT_SETTINGS", "PRELUDE_FILES", "RunLockedError", "RunMismatchError",
            "StageRunner"]
 
 T = TypeVar("T")
 
 #: Setting names that never change a result (progress bars): left out of what is recorded and compared.
 NOT_RESULT_SETTINGS = ("progress",)
+#: (config, field) of a setting added after runs were recorded without it -> the value under which a run
+#: behaves as those did (an older run resumed with the setting at that value is the same run).
+ADDED_SETTINGS: dict[tuple[str, str], Any] = {("EDLOptions", "discover"): "vqvae",
+                                              # older runs refused the goals that would move
+                                              ("EDLOptions", "max_goal_shift"): 0.5}
 #: (config, field) of a budget whose increase extends a finished run -> the stages that then run again.
 BUDGETS: dict[tuple[str, str], tuple[str, ...]] = {("LearnConfig", "epochs"): ("learn", "evaluate"),
                                                    ("MetraConfig", "epochs"): ("learn", "evaluate")}
@@ -58,12 +63,17 @@ def _without_non_result(value: Any) -> Any:
 
 
 def _differences(old: Any, new: Any, prefix: tuple[str, ...] = ()) -> list[tuple[tuple[str, ...], Any, Any]]:
-    """(key path, old, new) of every leaf that differs; a key absent from ``old`` and None in ``new`` (a setting
-    added since that run, off) does not."""
+    """(key path, old, new) of every leaf that differs. A key absent from ``old`` (a setting added since that
+    run) does not, when ``new`` holds None (off) or its :data:`ADDED_SETTINGS` value."""
     if isinstance(old, dict) and isinstance(new, dict):
         return [d for key in sorted(set(old) | set(new), key=str)
+                if not (key not in old and _as_before((*prefix, key), new[key]))
                 for d in _differences(old.get(key), new.get(key), (*prefix, key))]
     return [] if old == new else [(prefix, old, new)]
+
+
+def _as_before(key: tuple[str, ...], value: Any) -> bool:
+    return value is None or (key[-2:] in ADDED_SETTINGS and ADDED_SETTINGS[key[-2:]] == value)
 
 
 def _describe(changes) -> str:
