@@ -63,12 +63,13 @@ class RecipeArgumentParser(argparse.ArgumentParser):
 
 @dataclasses.dataclass(frozen=True)
 class Flag:
-    """``name`` sets ``config.field``; ``switch`` flags take no value and set the field to ``switch``."""
+    """``name`` sets ``config.field``; ``switch`` flags take no value and set the field to ``switch``; a callable
+    ``help`` is read from its registry when the parser is built."""
 
     config: str
     field: str
     name: str
-    help: str
+    help: str | Callable[[], str]
     choices: Callable[[], Sequence[str]] | None = None
     switch: bool | None = None
     minimum: float | None = None
@@ -76,6 +77,10 @@ class Flag:
     @property
     def dest(self) -> str:
         return self.name.lstrip("-").replace("-", "_")
+
+    @property
+    def help_text(self) -> str:
+        return self.help() if callable(self.help) else self.help
 
 
 def _mazes() -> list[str]:
@@ -108,9 +113,8 @@ FLAGS: list[Flag] = [
     _F("RunOptions", "debug", "--debug", "a traceback with every error (else bad input is one line)", switch=True),
     # where the maze, skills and rewards are chosen
     _F("EDLOptions", "maze", "--maze", "maze (short or the original's name)", _mazes),
-    _F("EDLOptions", "reward", "--reward", "EDL reward: sr (EDL + Sibling Rivalry, the original's), dense "
-       "(1[d <= 0.15] - d, EDL without SR), loglik (-||s' - c_z||^2), posterior (q(z|s'))",
-       _choices("edl_torchrl.rewards.edl", "REWARD_NAMES")),
+    _F("EDLOptions", "reward", "--reward", _choices("edl_torchrl.rewards.specs", "REWARD_HELP"),
+       _choices("edl_torchrl.rewards.specs", "EDL_REWARDS")),
     _F("EDLOptions", "explore", "--explore", "where the Discover stage's states come from", lambda: ("oracle", "smm")),
     _F("EDLOptions", "smm_buffer", "--smm-buffer", "an SMM run directory or a states memmap (--explore smm)"),
     _F("EDLOptions", "smm_epoch", "--smm-epoch", "which saved SMM buffer (default: the SMM config's)", minimum=1),
@@ -259,10 +263,10 @@ def _field_type(cls: type, field: str) -> type:
 
 def _add(parser: argparse.ArgumentParser, flag: Flag, cls: type, default: Any) -> None:
     if flag.switch is not None:
-        parser.add_argument(flag.name, dest=flag.dest, action="store_true", help=flag.help)
+        parser.add_argument(flag.name, dest=flag.dest, action="store_true", help=flag.help_text)
         return
     kind = _field_type(cls, flag.field)
-    kwargs: dict[str, Any] = {"dest": flag.dest, "default": default, "help": f"{flag.help} (default: {default})"}
+    kwargs: dict[str, Any] = {"dest": flag.dest, "default": default, "help": f"{flag.help_text} (default: {default})"}
     if kind in (int, float):
         kwargs["type"] = kind
     if flag.choices is not None:
@@ -320,14 +324,20 @@ WHOLE_MAZE_DEFAULTS: dict[str, Any] = dict(maze="bottleneck", reward="sr", explo
 RECIPES: dict[str, tuple[str, Callable[[], RecipeArgumentParser]]] = {}
 
 
+def _reward_needs_vqvae(name: str) -> bool:
+    from edl_torchrl.rewards.specs import edl_reward_spec
+
+    return edl_reward_spec(name).needs_vqvae
+
+
 def edl_parser(description: str | None = None, **defaults: Any) -> RecipeArgumentParser:
     """Flags of the EDL recipes (``defaults``: dest -> default, e.g. ``maze="bottleneck"``)."""
     p = make_parser(description, ["RunOptions", "EDLOptions", "LearnConfig", "DiscoverConfig"], defaults=defaults)
     p.add_check(lambda a: None if a.oracle_starts <= 1 else "--oracle-starts must lie in [0, 1]")
     p.add_check(lambda a: "--oracle-starts applies to sibling pairs: use it with --reward sr"
                 if a.oracle_starts and a.reward != "sr" else None)
-    p.add_check(lambda a: "--reward posterior needs a VQ-VAE; --centroids gives goals only"
-                if a.centroids is not None and a.reward == "posterior" else None)
+    p.add_check(lambda a: f"--reward {a.reward} needs a VQ-VAE; --centroids gives goals only"
+                if a.centroids is not None and _reward_needs_vqvae(a.reward) else None)
     p.add_check(lambda a: "--smm-buffer applies to --explore smm" if a.smm_buffer and a.explore != "smm" else None)
     p.add_check(_check_region)
     p.add_check(lambda a: "--prior-region applies to explored states; --centroids gives the goals itself"
@@ -343,8 +353,8 @@ def edl_parser(description: str | None = None, **defaults: Any) -> RecipeArgumen
                 if a.centroids is not None and a.num_skills != 10 else None)
     p.add_check(lambda a: "--discover fits the goals; --centroids gives them itself"
                 if a.centroids is not None and a.discover != "vqvae" else None)
-    p.add_check(lambda a: "--reward posterior needs a VQ-VAE's encoder: use it with --discover vqvae"
-                if a.reward == "posterior" and a.discover != "vqvae" else None)
+    p.add_check(lambda a: f"--reward {a.reward} needs a VQ-VAE's encoder: use it with --discover vqvae"
+                if _reward_needs_vqvae(a.reward) and a.discover != "vqvae" else None)
     return p
 
 

@@ -243,3 +243,23 @@ def test_kmeans_discovery_runs_through_the_recipe_and_loads_back(tmp_path):
                 ["--discover", "spectral"]):
         with pytest.raises(RecipeArgumentError, match="discover"):
             check_args("edl_bottleneck", bad)
+
+
+def test_a_reward_with_a_trainable_model_trains_during_learn(tmp_path):
+    """--reward discriminator (a registry entry, no pipeline code of its own): its discriminator's parameters
+    move during Learn, and its accuracy is recorded per epoch."""
+    from edl_torchrl.rewards.specs import make_edl_reward
+    from edl_torchrl.stages import DiscoverArtifact
+    from edl_torchrl.utils import seeded
+
+    out = tmp_path / "disc"
+    bottleneck([*TINY, "--reward", "discriminator", "--out", str(out), "--seed", "2"])
+    trained = torch.load(out / "checkpoint.pt", weights_only=False)["entries"]["model_loss"][1]
+    with seeded(2 + 3):  # as the pipeline builds it, untrained
+        initial = make_edl_reward("discriminator", DiscoverArtifact.load(out / "discover").reward_model)
+    moved = [float((trained[f"model.{name}"] - value).abs().max()) for name, value in
+             initial.discriminator.state_dict().items()]
+    assert len(moved) == 6 and min(moved) > 1e-4
+    per_epoch = _metrics(out)["per_epoch"]
+    assert len(per_epoch["disc_accuracy"]) == 2 and all(0 <= a <= 1 for a in per_epoch["disc_accuracy"])
+    assert (out / "reward_landscapes.png").exists()

@@ -11,8 +11,8 @@ from edl_torchrl.rewards.edl import (
     EDLLogLikelihoodReward,
     EDLPosteriorReward,
     EDLSiblingRivalryReward,
-    make_edl_reward,
 )
+from edl_torchrl.rewards.specs import EDL_REWARDS, make_edl_reward, reward_help
 
 CENTROIDS = torch.tensor([[0.0, 0.0], [3.0, 4.0]])
 
@@ -97,5 +97,19 @@ def test_make_edl_reward_names():
     assert isinstance(make_edl_reward("loglik", vq), EDLLogLikelihoodReward)
     assert isinstance(make_edl_reward("sr", vq), EDLSiblingRivalryReward)
     assert isinstance(make_edl_reward("posterior", vq), EDLPosteriorReward)
+    assert make_edl_reward("discriminator", vq).make_loss() is not None  # a model that trains during Learn
     with pytest.raises(ValueError, match="dense"):
         make_edl_reward("nope", vq)
+    assert all(name in reward_help() for name in EDL_REWARDS)
+
+
+def test_each_reward_spec_draws_its_own_landscape():
+    """reward_landscapes.png draws what each reward pays, not the log-likelihood for every --reward."""
+    states, goals = torch.tensor([[0.0, 0.0], [3.0, 4.0], [0.1, 0.0]]), CENTROIDS
+    drawn = {name: spec.landscape(make_edl_reward(name, goals), states, 0)
+             for name, spec in EDL_REWARDS.items() if not spec.needs_vqvae}
+    assert torch.allclose(drawn["dense"], torch.tensor([1.0, -5.0, 0.9]))
+    assert torch.allclose(drawn["loglik"], torch.tensor([0.0, -25.0, -0.01]))
+    assert torch.allclose(drawn["sr"], torch.tensor([0.0, -5.0, -0.1]))
+    assert drawn["discriminator"].shape == (3,) and bool((drawn["discriminator"] <= 0).all())  # log q(z|s)
+    assert [name for name, spec in EDL_REWARDS.items() if spec.sibling_rivalry] == ["sr"]

@@ -277,7 +277,7 @@ def sr_skill_stats(skills, pairs: int = 100, seed: int = 0) -> list[dict]:
     where the maze has a start room the share of episodes ending outside it and the returns of those
     that leave and of those that stay."""
     from edl_torchrl.envs import PointMazeEnv
-    from edl_torchrl.rewards.edl import make_edl_reward
+    from edl_torchrl.rewards.specs import make_edl_reward
 
     options = skills.settings.get("EDLOptions", {})
     if options.get("reward") != "sr":

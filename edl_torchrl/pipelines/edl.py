@@ -20,7 +20,7 @@ from edl_torchrl.modules import make_beta_actor, make_value_critic
 from edl_torchrl.objectives.guide import GuidedPPOLoss, StuckSkillGuide
 from edl_torchrl.objectives.sibling_rivalry import SR_HIDDEN_SIZES, SiblingRivalry
 from edl_torchrl.pipelines.options import EDLOptions, RunOptions
-from edl_torchrl.rewards.edl import centroid_log_likelihood, make_edl_reward
+from edl_torchrl.rewards.specs import EDLRewardSpec, edl_reward_spec, make_edl_reward
 from edl_torchrl.rewards.shaping import PotentialShaping
 from edl_torchrl.stages import LearnConfig, StageRunner
 from edl_torchrl.stages.learn_components import make_ppo_loss
@@ -164,7 +164,8 @@ def state_distance(options: EDLOptions, maze, runner: StageRunner, run: RunOptio
 @dataclasses.dataclass
 class EDLLearner:
     """What the Learn stage gets: env, reward, actor, critic, the Sibling Rivalry source (or None), the
-    evaluator, the config, and the completion test for EDL without SR."""
+    evaluator, the config, the skills trained, the reward's spec (its model's loss, its completion test) and
+    a PPO loss factory (or None: TorchRL's ClipPPOLoss)."""
 
     env: TransformedEnv
     reward: nn.Module
@@ -174,16 +175,20 @@ class EDLLearner:
     evaluator: EDLEvaluator
     config: LearnConfig
     skill_ids: list[int]
+    reward_spec: EDLRewardSpec
     loss_module: Any = None
 
     def learn_kwargs(self) -> dict[str, Any]:
-        """Keyword arguments of :func:`~edl_torchrl.stages.learn` for this learner."""
+        """Keyword arguments of :func:`~edl_torchrl.stages.learn` for this learner: a reward whose model trains
+        (its spec's ``trains_model``) brings its loss, and a goal reward's completion test is reaching the goal."""
+        spec = self.reward_spec
+        model_loss = self.reward.make_loss() if spec.trains_model else None
         if self.source is not None:
-            return dict(source=self.source, reward=None, model_loss=None, evaluator=self.evaluator,
+            return dict(source=self.source, reward=None, model_loss=model_loss, evaluator=self.evaluator,
                         loss_module=self.loss_module)
         completion = (lambda batch: self.reward.distance(batch[:, -1]).squeeze(-1) <= SUCCESS_RADIUS) \
-            if hasattr(self.reward, "distance") else None
-        return dict(reward=self.reward, model_loss=None, evaluator=self.evaluator, completion_fn=completion)
+            if spec.completes_at_goal else None
+        return dict(reward=self.reward, model_loss=model_loss, evaluator=self.evaluator, completion_fn=completion)
 
 
 def build_edl_learner(options: EDLOptions, learn_config: LearnConfig, maze, layout, run: RunOptions,
@@ -198,7 +203,8 @@ def build_edl_learner(options: EDLOptions, learn_config: LearnConfig, maze, layo
     env = TransformedEnv(PointMazeEnv(maze, num_envs=num_envs, max_steps=50, device=device, seed=seed),
                          _skill_prior(options, layout, seed, device))
     graph = distance if options.distance == "graph" else None
-    reward = _edl_reward(options, layout, graph if sr else None).to(device)
+    with seeded(seed + 3):  # a reward model's initialisation (a discriminator), apart from the networks'
+        reward = _edl_reward(options, layout, graph if sr else None).to(device)
     if options.shaping:
         reward = PotentialShaping(reward, distance, options.shaping, gamma=1.0 if sr else learn_config.gamma)
     inclusion = graph.pairwise if graph is not None and sr else None
@@ -221,7 +227,8 @@ def build_edl_learner(options: EDLOptions, learn_config: LearnConfig, maze, layo
                              reward=None if sr else reward, sr_pairs=pairs, seed=seed)
     config = dataclasses.replace(learn_config, **(source.learn_overrides if source is not None else {}))
     loss = None if guide is None else _guided_loss(guide, find_skill_prior(env, "the guide").embedding, options.guide)
-    return EDLLearner(env, reward, actor, critic, source, evaluator, config, skill_ids, loss)
+    return EDLLearner(env, reward, actor, critic, source, evaluator, config, skill_ids,
+                      edl_reward_spec(options.reward), loss)
 
 
 def _curriculum_and_guide(options: EDLOptions, learn_config: LearnConfig, maze, layout, graph):
@@ -268,10 +275,12 @@ def edl_evaluation(learner: EDLLearner, maze, layout, rollouts_per_skill: int, s
     return summary, rollouts
 
 
-def save_edl_figures(run_dir, maze, layout, rollouts, per_epoch: dict, skill_ids, distance=None) -> None:
-    """``skills.png``, ``reward_landscapes.png`` (Appendix Fig. 10), ``curves.png``, ``skills_by_epoch.png``,
-    and with a graph distance ``distance_landscapes.png`` (minus the distance to each skill's goal); skills are
-    coloured by code id as in the Discover stage's ``centroids.png`` / ``partition.png``."""
+def save_edl_figures(run_dir, maze, layout, rollouts, per_epoch: dict, skill_ids, distance=None,
+                     reward: nn.Module | None = None, reward_spec: EDLRewardSpec | None = None) -> None:
+    """``skills.png``, ``reward_landscapes.png`` (what ``reward`` pays for each skill, its spec's landscape;
+    Appendix Fig. 10 for ``loglik``), ``curves.png``, ``skills_by_epoch.png``, and with a graph distance
+    ``distance_landscapes.png`` (minus the distance to each skill's goal); skills are coloured by code id as in
+    the Discover stage's ``centroids.png`` / ``partition.png``."""
     centroids = layout.centroids()
     if distance is not None and hasattr(distance, "far"):
         far = float(distance.far)
@@ -281,9 +290,12 @@ def save_edl_figures(run_dir, maze, layout, rollouts, per_epoch: dict, skill_ids
         save_figure(landscape, Path(run_dir) / "distance_landscapes.png")
     save_figure(plot_skills(maze, rollouts.positions, skill_ids=rollouts.skill_ids.tolist(), num_colors=layout.num_codes),
                 Path(run_dir) / "skills.png")
-    landscape = plot_reward_landscapes(maze, lambda s, k: centroid_log_likelihood(s.to(centroids), centroids[k]),
-                                       layout.num_codes)
-    save_figure(landscape, Path(run_dir) / "reward_landscapes.png")
+    if reward is not None and reward_spec is not None and reward_spec.landscape is not None:
+        base = reward.base if isinstance(reward, PotentialShaping) else reward  # what the goal term pays
+        low, high = reward_spec.landscape_limits
+        landscape = plot_reward_landscapes(maze, lambda s, k: reward_spec.landscape(base, s, k), layout.num_codes,
+                                           vmin=low, vmax=high)
+        save_figure(landscape, Path(run_dir) / "reward_landscapes.png")
     keys = [k for k in EDL_CURVES if per_epoch.get(k)]
     if keys:
         save_figure(plot_curves(per_epoch, keys, x_key="epoch" if "epoch" in per_epoch else None),
@@ -334,7 +346,7 @@ def run_edl(args, recipe: str = "edl", default_out: str | None = None) -> dict:
         final, rollouts = edl_evaluation(learner, maze, layout, learn_config.eval_rollouts_per_skill,  # 4. Evaluate
                                          learner.evaluator.epoch_seed(len(result.history) - 1))
         save_edl_figures(runner.run.path, maze, layout, rollouts, runner.run.read_metrics().get("per_epoch", {}),
-                         learner.skill_ids, distance)
+                         learner.skill_ids, distance, learner.reward, learner.reward_spec)
         final.update(stage_time_s=times, learn_s_per_epoch=sum(r.get("epoch_time", 0.0) for r in result.history)
                      / max(len(result.history), 1))
         runner.run.update_metrics({"evaluation": final})

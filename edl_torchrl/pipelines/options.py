@@ -50,7 +50,10 @@ class EDLOptions:
 
     @property
     def sibling_rivalry(self) -> bool:
-        return self.reward == "sr"
+        """Whether ``--reward`` is Sibling Rivalry's terminal reward (its spec says so): pairs are collected."""
+        from edl_torchrl.rewards.specs import edl_reward_spec
+
+        return edl_reward_spec(self.reward).sibling_rivalry
 
     def prior(self):
         """The user prior over states (``prior_region`` "xmin,xmax,ymin,ymax"), or None."""

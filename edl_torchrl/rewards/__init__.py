@@ -7,8 +7,9 @@ from edl_torchrl.rewards.edl import (
     EDLPosteriorReward,
     EDLSiblingRivalryReward,
     centroid_log_likelihood,
-    make_edl_reward,
+    goal_table,
 )
+from edl_torchrl.rewards.specs import EDL_REWARDS, EDLRewardSpec, edl_reward_spec, make_edl_reward
 from edl_torchrl.rewards.metra import MetraReward, skill_directions
 from edl_torchrl.rewards.shaping import PotentialShaping
 from edl_torchrl.rewards.smm import SMMReward
@@ -23,6 +24,10 @@ __all__ = [
     "EDLPosteriorReward",
     "EDLSiblingRivalryReward",
     "centroid_log_likelihood",
+    "goal_table",
+    "EDL_REWARDS",
+    "EDLRewardSpec",
+    "edl_reward_spec",
     "make_edl_reward",
     "MetraReward",
     "skill_directions",

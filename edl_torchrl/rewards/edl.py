@@ -34,7 +34,7 @@ __all__ = [
     "EDLPosteriorReward",
     "SUCCESS_RADIUS",
     "centroid_log_likelihood",
-    "make_edl_reward",
+    "goal_table",
 ]
 
 
@@ -44,7 +44,8 @@ def centroid_log_likelihood(states: Tensor, goals: Tensor) -> Tensor:
     return -(states - goals).pow(2).sum(-1)
 
 
-def _centroid_table(centroids: Tensor | VQVAE) -> Tensor:
+def goal_table(centroids: Tensor | VQVAE) -> Tensor:
+    """The goals ``[K, state_dim]`` of a goal table or of a VQ-VAE (its decoded codes), as a detached copy."""
     if isinstance(centroids, VQVAE):
         centroids = centroids.centroids()
     centroids = torch.as_tensor(centroids, dtype=torch.float32).detach()
@@ -70,7 +71,7 @@ class EDLGoalReward(nn.Module):
         next_observation_key: NestedKey = ("next", "observation"),
     ):
         super().__init__()
-        self.register_buffer("centroids", _centroid_table(centroids))
+        self.register_buffer("centroids", goal_table(centroids))
         self.skill_id_key = skill_id_key
         self.next_observation_key = next_observation_key
 
@@ -212,19 +213,3 @@ class EDLPosteriorReward(nn.Module):
         if self.form == "probability":
             return same
         return torch.where(same > 0, 0.0, self.log_floor) + math.log(self.num_skills)
-
-
-REWARD_NAMES = ("dense", "loglik", "sr", "posterior")
-
-
-def make_edl_reward(name: str, vqvae: VQVAE, **kwargs) -> nn.Module:
-    """Build an EDL reward by name: ``dense``, ``loglik``, ``sr`` or ``posterior`` (recipes' ``--reward``)."""
-    if name == "dense":
-        return EDLDenseReward(vqvae, **kwargs)
-    if name == "loglik":
-        return EDLLogLikelihoodReward(vqvae, **kwargs)
-    if name == "sr":
-        return EDLSiblingRivalryReward(vqvae, **kwargs)
-    if name == "posterior":
-        return EDLPosteriorReward(vqvae, **kwargs)
-    raise ValueError(f"unknown EDL reward {name!r}; choose one of {REWARD_NAMES}")
