@@ -24,7 +24,7 @@ import torch
 from edl_torchrl.distances import ExploredGraphDistance
 from edl_torchrl.envs import get_maze
 from edl_torchrl.pipelines.edl import build_edl_learner
-from edl_torchrl.pipelines.options import EDLOptions, RunOptions
+from edl_torchrl.options import EDLOptions, RunOptions
 from edl_torchrl.stages import FixedCentroids, LearnConfig, explore_oracle, learn
 
 ANCHOR = Path(__file__).resolve().parents[1] / "docs" / "anchors" / "original_bottleneck_run1_centroids.json"

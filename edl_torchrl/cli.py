@@ -240,7 +240,7 @@ FLAGS: list[Flag] = [
 
 
 def _config_classes() -> dict[str, type]:
-    from edl_torchrl.pipelines.options import (DownstreamOptions, EDLOptions, MetraOptions, MIOptions, RunOptions,
+    from edl_torchrl.options import (DownstreamOptions, EDLOptions, MetraOptions, MIOptions, RunOptions,
                                                SMMOptions)
     from edl_torchrl.stages import DiscoverConfig, LearnConfig, MetraConfig, SMMConfig
 
@@ -359,7 +359,7 @@ def edl_parser(description: str | None = None, **defaults: Any) -> RecipeArgumen
 
 
 def _check_region(args) -> str | None:
-    from edl_torchrl.pipelines.options import parse_box
+    from edl_torchrl.options import parse_box
 
     if args.prior_region is None:
         return None

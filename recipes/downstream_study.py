@@ -17,7 +17,7 @@ import torch
 
 from edl_torchrl.cli import run_main
 from edl_torchrl.downstream import TASKS
-from edl_torchrl.downstream.study import run_downstream_study
+from edl_torchrl.pipelines.downstream_study import run_downstream_study
 
 
 def parse_skills(items) -> dict:

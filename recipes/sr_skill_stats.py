@@ -13,7 +13,7 @@ from pathlib import Path
 import torch
 
 from edl_torchrl.cli import run_main
-from edl_torchrl.objectives.sibling_rivalry import sr_skill_stats
+from edl_torchrl.pipelines.sr_stats import sr_skill_stats
 from edl_torchrl.pipelines.trained import load_skills
 
 

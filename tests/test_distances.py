@@ -10,7 +10,7 @@ from tensordict import TensorDict
 from edl_torchrl.cli import edl_parser
 from edl_torchrl.distances import DisconnectedGoalError, EuclideanDistance, ExploredGraphDistance, StateDistance
 from edl_torchrl.envs import get_maze
-from edl_torchrl.objectives.sibling_rivalry import sibling_outcome
+from edl_torchrl.stages.sibling_rivalry import sibling_outcome
 from edl_torchrl.pipelines.edl import run_edl
 from edl_torchrl.rewards import EDLSiblingRivalryReward, PotentialShaping
 from edl_torchrl.stages import explore_oracle, save_states
@@ -240,7 +240,7 @@ def test_shaped_graph_reward_brings_skills_closer_to_their_centroids(bottleneck)
     (around the walls) from each skill's final states to its centroid falls well below the untrained policy's."""
     from edl_torchrl.eval import rollout_skills
     from edl_torchrl.pipelines.edl import build_edl_learner
-    from edl_torchrl.pipelines.options import EDLOptions, RunOptions
+    from edl_torchrl.options import EDLOptions, RunOptions
     from edl_torchrl.stages import FixedCentroids, LearnConfig, learn
 
     layout = FixedCentroids.from_json(ANCHOR, maze=bottleneck)
@@ -296,7 +296,7 @@ def test_sibling_rivalry_uses_the_curriculum_for_training_pairs_only(graph, bott
 
     from edl_torchrl.envs import PointMazeEnv
     from edl_torchrl.modules import make_beta_actor
-    from edl_torchrl.objectives.sibling_rivalry import SiblingRivalry
+    from edl_torchrl.stages.sibling_rivalry import SiblingRivalry
     from edl_torchrl.stages.start_curriculum import PathStartCurriculum
     from edl_torchrl.transforms import SkillPrior
 

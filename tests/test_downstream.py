@@ -16,7 +16,7 @@ from edl_torchrl.downstream import (TASKS, SkillsAsActionsEnv, Task, TaskSuccess
 from edl_torchrl.envs import PointMazeEnv, get_maze
 from edl_torchrl.modules import make_beta_actor
 from edl_torchrl.pipelines.downstream import build_downstream, downstream_config, run_downstream
-from edl_torchrl.pipelines.options import DownstreamOptions, RunOptions
+from edl_torchrl.options import DownstreamOptions, RunOptions
 from edl_torchrl.pipelines.trained import TrainedSkills
 from edl_torchrl.stages import LearnConfig, learn
 from edl_torchrl.transforms import SkillPrior
@@ -236,7 +236,7 @@ def test_downstream_recipe_end_to_end_and_bad_skills_runs(tmp_path, skills_run):
 
 
 def test_study_refuses_bad_skills_before_any_trial(tmp_path, skills_run):
-    from edl_torchrl.downstream.study import check_study_skills
+    from edl_torchrl.pipelines.downstream_study import check_study_skills
 
     with pytest.raises(ValueError, match="skills edl \\(seed 1\\): --skills .*no such run directory"):
         check_study_skills(["bottleneck_far_corner"], {"edl": str(tmp_path / "edl_{seed}")}, [1])
@@ -249,7 +249,7 @@ def test_study_refuses_bad_skills_before_any_trial(tmp_path, skills_run):
 
 
 def test_study_runs_flat_and_meta_controllers_on_ray_and_plots(tmp_path, skills_run):
-    from edl_torchrl.downstream.study import run_downstream_study
+    from edl_torchrl.pipelines.downstream_study import run_downstream_study
 
     numbers = run_downstream_study(tmp_path / "study", ["bottleneck_above_room"], {"edl": str(skills_run)}, [0],
                                    extra=[*TINY, "--max-calls", "2"])

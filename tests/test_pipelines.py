@@ -10,9 +10,9 @@ import torch
 
 from edl_torchrl.cli import edl_parser, smm_parser
 from edl_torchrl.eval import EDLEvaluator
-from edl_torchrl.objectives.sibling_rivalry import sr_skill_stats
+from edl_torchrl.pipelines.sr_stats import sr_skill_stats
 from edl_torchrl.pipelines.edl import build_edl_learner, run_edl
-from edl_torchrl.pipelines.options import EDLOptions, RunOptions
+from edl_torchrl.options import EDLOptions, RunOptions
 from edl_torchrl.pipelines.smm import run_smm
 from edl_torchrl.pipelines.trained import load_skills
 from edl_torchrl.stages import LearnConfig, RunMismatchError

@@ -7,7 +7,7 @@ from torch import nn
 from torchrl.envs import TransformedEnv
 
 from edl_torchrl.envs import PointMazeEnv
-from edl_torchrl.objectives.sibling_rivalry import SiblingRivalry, sibling_outcome
+from edl_torchrl.stages.sibling_rivalry import SiblingRivalry, sibling_outcome
 from edl_torchrl.rewards.edl import EDLSiblingRivalryReward
 from edl_torchrl.transforms import SkillPrior
 

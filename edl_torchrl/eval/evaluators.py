@@ -78,7 +78,7 @@ class EDLEvaluator:
         skill_ids: the codes to evaluate (EDL samples only the codes in use).
         rollouts_per_skill: R (Appendix D: 20).
         reward: a reward module for ``eval_return`` of the rollouts (None for Sibling Rivalry).
-        sr_pairs: a :class:`~edl_torchrl.objectives.SiblingRivalry` on its own env, or None.
+        sr_pairs: a :class:`~edl_torchrl.stages.SiblingRivalry` on its own env, or None.
         seed: evaluation epoch e uses seed ``seed + 1 + 1000 e``.
     """
 

@@ -1,6 +1,5 @@
 """LossModules TorchRL lacks (skill-model losses, ...)."""
 from edl_torchrl.objectives.mi import DiscriminatorLoss, SkillModelLoss
-from edl_torchrl.objectives.sibling_rivalry import SR_HIDDEN_SIZES, SiblingOutcome, SiblingRivalry, sibling_outcome
 from edl_torchrl.objectives.vqvae import VQVAELoss
 from edl_torchrl.objectives.smm import FusedSACLoss, VAELoss
 from edl_torchrl.objectives.soft_update import LeafSoftUpdate
@@ -10,10 +9,6 @@ __all__ = [
     "DiscriminatorLoss",
     "SkillModelLoss",
     "VQVAELoss",
-    "SiblingRivalry",
-    "SiblingOutcome",
-    "sibling_outcome",
-    "SR_HIDDEN_SIZES",
     "VAELoss",
     "FusedSACLoss",
     "LeafSoftUpdate",

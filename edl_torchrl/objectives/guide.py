@@ -7,7 +7,7 @@ skill's centroid, closer than the stuck skill's own. For as long as a skill is s
 its goal, released as soon as the skill succeeds on its own.
 
 * :class:`StuckSkillGuide` watches every training rollout (``observe``, called by
-  :class:`~edl_torchrl.objectives.SiblingRivalry` through ``batch_observer``) and keeps per-skill moving
+  :class:`~edl_torchrl.stages.SiblingRivalry` through ``batch_observer``) and keeps per-skill moving
   averages: the success rate and the closest approach of each skill's episodes to every centroid.
 * :class:`GuidedPPOLoss` wraps a PPO loss module (TorchRL's ``ClipPPOLoss``) and adds ``loss_guide``.
 """

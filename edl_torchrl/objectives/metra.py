@@ -10,12 +10,14 @@ phi maximises the reward ``(phi(s') - phi(s))^T z`` on replay transitions subjec
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torch import nn
 
-from edl_torchrl.rewards.metra import MetraReward
+if TYPE_CHECKING:  # a type only: objectives never import rewards
+    from edl_torchrl.rewards.metra import MetraReward
 
 __all__ = ["MetraLoss", "step_constraint"]
 

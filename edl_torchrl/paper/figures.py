@@ -18,7 +18,7 @@ from edl_torchrl.eval import (cell_coverage, plot_centroids, plot_interpolation_
                               plot_skills, rollout_skills)
 from edl_torchrl.paper import appendix_a
 from edl_torchrl.paper.plans import TREE_PRIOR, run_dir
-from edl_torchrl.pipelines.options import parse_box
+from edl_torchrl.options import parse_box
 from edl_torchrl.pipelines.trained import load_skills
 from edl_torchrl.rewards import centroid_log_likelihood
 from edl_torchrl.studies import bootstrap_ci

@@ -19,7 +19,7 @@ from torchrl.envs import EnvBase, TransformedEnv
 from edl_torchrl.downstream import SkillsAsActionsEnv, Task, TaskEvaluator, TaskSuccess, get_task
 from edl_torchrl.envs import PointMazeEnv, get_maze
 from edl_torchrl.pipelines.inputs import InputError, check_device, skills_input
-from edl_torchrl.pipelines.options import DownstreamOptions, RunOptions
+from edl_torchrl.options import DownstreamOptions, RunOptions
 from edl_torchrl.pipelines.trained import TrainedSkills
 from edl_torchrl.stages import CollectorSource, LearnConfig, make_ppo_loss
 from edl_torchrl.transforms import find_skill_prior
@@ -123,7 +123,7 @@ def run_downstream(args) -> dict:
     """The downstream recipe on parsed ``downstream_parser`` flags: check inputs, PPO with per-epoch task
     success, final evaluation (with a random choice of actions as reference) and figures."""
     from edl_torchrl.cli import build_config
-    from edl_torchrl.pipelines.options import run_settings
+    from edl_torchrl.options import run_settings
     from edl_torchrl.stages import StageRunner, learn
     from edl_torchrl.utils import make_logger
 

@@ -18,8 +18,8 @@ from edl_torchrl.eval import (EDLEvaluator, plot_curves, plot_reward_landscapes,
                               rollout_skills, save_figure)
 from edl_torchrl.modules import make_beta_actor, make_value_critic
 from edl_torchrl.objectives.guide import GuidedPPOLoss, StuckSkillGuide
-from edl_torchrl.objectives.sibling_rivalry import SR_HIDDEN_SIZES, SiblingRivalry
-from edl_torchrl.pipelines.options import EDLOptions, RunOptions
+from edl_torchrl.stages.sibling_rivalry import SR_HIDDEN_SIZES, SiblingRivalry
+from edl_torchrl.options import EDLOptions, RunOptions
 from edl_torchrl.rewards.specs import EDLRewardSpec, edl_reward_spec, make_edl_reward
 from edl_torchrl.rewards.shaping import PotentialShaping
 from edl_torchrl.stages import LearnConfig, StageRunner
@@ -317,7 +317,7 @@ def run_edl(args, recipe: str = "edl", default_out: str | None = None) -> dict:
     from edl_torchrl.cli import build_config
     from edl_torchrl.envs import get_maze
     from edl_torchrl.pipelines.inputs import check_device
-    from edl_torchrl.pipelines.options import run_settings
+    from edl_torchrl.options import run_settings
     from edl_torchrl.stages import learn
     from edl_torchrl.utils import make_logger
 

@@ -11,7 +11,7 @@ from edl_torchrl.cli import build_config
 from edl_torchrl.envs import get_maze
 from edl_torchrl.eval import plot_curves, plot_skills, save_figure
 from edl_torchrl.pipelines.inputs import check_device
-from edl_torchrl.pipelines.options import run_settings
+from edl_torchrl.options import run_settings
 from edl_torchrl.stages import StageRunner
 from edl_torchrl.stages.metra import MetraResult, train_metra
 from edl_torchrl.utils import make_logger

@@ -13,7 +13,7 @@ from edl_torchrl.envs import PointMazeEnv, get_maze
 from edl_torchrl.eval import plot_curves, plot_skills, plot_states, rollout_skills, save_figure
 from edl_torchrl.modules import GaussianSkillModel, SkillDiscriminator, make_beta_actor, make_value_critic
 from edl_torchrl.pipelines.inputs import check_device
-from edl_torchrl.pipelines.options import MIOptions, RunOptions, run_settings
+from edl_torchrl.options import MIOptions, RunOptions, run_settings
 from edl_torchrl.rewards import ForwardMIReward, ReverseMIReward
 from edl_torchrl.stages import LearnConfig, StageRunner, learn
 from edl_torchrl.transforms import SkillPrior

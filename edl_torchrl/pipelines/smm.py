@@ -12,7 +12,7 @@ from edl_torchrl.cli import build_config, config_values
 from edl_torchrl.envs import get_maze
 from edl_torchrl.eval import cell_coverage, plot_curves, plot_states, save_figure, skill_colors, state_entropy
 from edl_torchrl.pipelines.inputs import check_device
-from edl_torchrl.pipelines.options import run_settings
+from edl_torchrl.options import run_settings
 from edl_torchrl.stages import SMMConfig, StageRunner, explore_random, explore_smm
 from edl_torchrl.utils import make_logger
 

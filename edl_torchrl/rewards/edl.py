@@ -125,7 +125,7 @@ class EDLSiblingRivalryReward(EDLGoalReward):
     ``r_t = 1[||s_{t+1} - g|| <= 0.15] + 1[t = T-1] * min(0, ||s_T - ag|| - ||s_T - g||)``
 
     with ``g = c_z`` and ``ag`` the sibling's achieved state (``"antigoal"``, written by
-    :class:`~edl_torchrl.objectives.SiblingRivalry`). The anti-goal term is paid only on the last transition,
+    :class:`~edl_torchrl.stages.SiblingRivalry`). The anti-goal term is paid only on the last transition,
     marked by ``last_step_key`` (default ``("next", "done")``: every episode is exactly T steps long), and is
     clipped at 0 from above when ``rectify`` (the reference's ``rect=True``).
 

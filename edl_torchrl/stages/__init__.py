@@ -14,6 +14,7 @@ from edl_torchrl.stages.learn_components import (
 )
 from edl_torchrl.stages.metra import MetraConfig, MetraLearner, MetraResult, train_metra
 from edl_torchrl.stages.runner import RunMismatchError, StageRunner
+from edl_torchrl.stages.sibling_rivalry import SR_HIDDEN_SIZES, SiblingOutcome, SiblingRivalry, sibling_outcome
 from edl_torchrl.stages.learning import (
     BatchSource,
     CollectorSource,
@@ -37,6 +38,10 @@ __all__ = [
     "learn",
     "RunMismatchError",
     "StageRunner",
+    "SR_HIDDEN_SIZES",
+    "SiblingOutcome",
+    "SiblingRivalry",
+    "sibling_outcome",
     "make_ppo_loss",
     "sample_task_goals",
     "DiscoverArtifact",

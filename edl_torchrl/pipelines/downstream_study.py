@@ -36,7 +36,7 @@ def study_sweeps(out: str | Path, tasks: Sequence[str], skills: Mapping[str, str
 def check_study_skills(tasks: Sequence[str], skills: Mapping[str, str], seeds: Sequence[int]) -> None:
     """Every skills run of every seed exists, has finished and is on each task's maze (one clear error)."""
     from edl_torchrl.pipelines.downstream import check_downstream_inputs
-    from edl_torchrl.pipelines.options import DownstreamOptions
+    from edl_torchrl.options import DownstreamOptions
 
     for label, pattern in skills.items():
         if label == FLAT:
