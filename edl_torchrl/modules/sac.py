@@ -27,7 +27,7 @@ from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 from tensordict.nn import TensorDictModule
 
 from edl_torchrl.modules.activations import MaskFreeReLU, mask_free_relu
-
+from edl_torchrl.utils.compat import bound_size
 
 __all__ = ["SkillMixtureMLP", "GaussianHead", "make_mixture_actor", "make_q_critic", "make_state_value"]
 
@@ -101,8 +101,8 @@ class SkillMixtureMLP(nn.Module):
         counts = one_hot.sum(0)  # [K] (bincount's shape depends on the data)
         width = int(counts.max())  # one host read per call (free on the CPU)
         # always true (pigeonhole); under torch.compile they bound the data-dependent width for Inductor
-        torch._check(width * k >= n)
-        torch._check(width <= n)
+        bound_size(width * k >= n)
+        bound_size(width <= n)
         rank = (one_hot.cumsum(0) - 1).gather(1, skill_id.unsqueeze(1)).squeeze(1)  # order among its head's rows
         slot = skill_id * width + rank  # row of the padded [K * width] block
         block = observation.new_zeros(k * width, observation.shape[-1]).index_copy_(0, slot, observation)

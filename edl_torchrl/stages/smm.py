@@ -400,17 +400,16 @@ def compile_joint_loss(joint_loss):
     * dynamo's ``capture_scalar_outputs``: the per-skill routing of the separate policies reads its block
       width from the batch (``int(counts.max())``); captured as a data-dependent size, the whole loss stays
       one graph (otherwise it splits into several and runs slower than eager). The option is torch's
-      private dynamo config, set only while the loss runs; without it (a torch that lacks it) the loss
-      still compiles, in several graphs.
+      private dynamo config (``edl_torchrl.utils.compat``), set only while the loss runs; without it (a torch
+      that lacks it) the loss still compiles, in several graphs.
     """
-    compiled = torch.compile(joint_loss, options={"fallback_random": True, "cpp_wrapper": True,
-                                                  "guard_filter_fn": _checked_guards})
-    config = getattr(torch._dynamo, "config", None)
-    if config is None or not hasattr(config, "capture_scalar_outputs"):
-        return compiled
+    from edl_torchrl.utils.compat import capture_scalar_outputs, inductor_options
+
+    options = {**inductor_options(fallback_random=True, cpp_wrapper=True), "guard_filter_fn": _checked_guards}
+    compiled = torch.compile(joint_loss, options=options)
 
     def run(*args, **kwargs):
-        with config.patch(capture_scalar_outputs=True):
+        with capture_scalar_outputs():
             return compiled(*args, **kwargs)
     return run
 
