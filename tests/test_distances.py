@@ -401,3 +401,22 @@ def test_potential_shaping_with_the_graph_agrees_on_episodes_and_transitions(gra
     assert chained.shape == (3, 8, 1)
     assert chained.reshape(-1).tolist() == pytest.approx(
         shaped.potential_difference(episodes.reshape(-1)).reshape(-1).tolist(), abs=1e-5)
+
+
+def test_shaped_goal_reward_keeps_its_completion_test():
+    """--reward dense with --shaping: the episode still completes on reaching the goal (the shaped reward's base
+    knows the distance), as without shaping."""
+    from edl_torchrl.options import EDLOptions, RunOptions
+    from edl_torchrl.pipelines.edl import build_edl_learner
+    from edl_torchrl.stages import FixedCentroids, LearnConfig
+
+    maze = get_maze("bottleneck")
+    layout = FixedCentroids(goals=BOTTLENECK_GOALS.clone(), skill_vectors=torch.eye(3))
+    learner = build_edl_learner(EDLOptions(maze="bottleneck", reward="dense", shaping=1.0),
+                                LearnConfig(num_envs=2, eval_rollouts_per_skill=1), maze, layout, RunOptions(),
+                                EuclideanDistance(BOTTLENECK_GOALS))
+    assert isinstance(learner.reward, PotentialShaping)
+    completion = learner.learn_kwargs()["completion_fn"]
+    batch = TensorDict({"skill_id": torch.tensor([[1], [1]]),
+                        "next": {"observation": torch.tensor([[[0.05, 5.0]], [[3.0, 3.0]]])}}, batch_size=[2, 1])
+    assert completion(batch).tolist() == [True, False]

@@ -186,7 +186,8 @@ class EDLLearner:
         if self.source is not None:
             return dict(source=self.source, reward=None, model_loss=model_loss, evaluator=self.evaluator,
                         loss_module=self.loss_module)
-        completion = (lambda batch: self.reward.distance(batch[:, -1]).squeeze(-1) <= SUCCESS_RADIUS) \
+        goal_reward = self.reward.base if isinstance(self.reward, PotentialShaping) else self.reward
+        completion = (lambda batch: goal_reward.distance(batch[:, -1]).squeeze(-1) <= SUCCESS_RADIUS) \
             if spec.completes_at_goal else None
         return dict(reward=self.reward, model_loss=model_loss, evaluator=self.evaluator, completion_fn=completion)
 
