@@ -2,7 +2,10 @@
 
 Every flag is one entry of :data:`FLAGS`: a field of a config dataclass (``LearnConfig``,
 ``DiscoverConfig``, ``SMMConfig``, or the recipe options ``RunOptions``, ``EDLOptions``, ``MIOptions``,
-``SMMOptions``), its flag name and its help. Types and defaults come from the dataclass, so a flag
+``SMMOptions``), its flag name and its help. Every other field of a stage config gets a generated flag
+``--<config>-<field>`` (:func:`field_flags`: ``--learn-entropy-coeff``, ``--discover-beta``, ``--smm-tau``,
+``--metra-dual-lr``), its help read from the field's documentation, unset unless given; so any setting can be
+swept (``recipes/sweep.py run edl --grid learn-lr=1e-4,3e-4``). Types and defaults come from the dataclass, so a flag
 means the same thing (same field, same default) in every recipe that has it; :func:`build_config`
 turns parsed flags back into the dataclasses. The sweep tool checks a trial's flags with the same
 parsers (:func:`check_args`) before any trial starts.
@@ -274,6 +277,92 @@ def _add(parser: argparse.ArgumentParser, flag: Flag, cls: type, default: Any) -
     parser.add_argument(flag.name, **kwargs)
 
 
+#: Stage configs whose every other field gets a generated flag ``--<prefix>-<field>`` (``--learn-entropy-coeff``).
+FIELD_FLAG_PREFIX = {"LearnConfig": "learn", "DiscoverConfig": "discover", "SMMConfig": "smm",
+                     "MetraConfig": "metra"}
+#: (config, field) that no generated flag sets, and why: the recipe sets it from another flag or itself.
+NOT_FLAGS = {("LearnConfig", "seed"): "--seed", ("LearnConfig", "progress"): "--no-progress",
+             ("LearnConfig", "resume"): "a run directory resumes by itself",
+             ("LearnConfig", "eval_start_state"): "each recipe's evaluation protocol",
+             ("DiscoverConfig", "codebook_size"): "--num-skills", ("MetraConfig", "num_skills"): "--num-skills",
+             ("SMMConfig", "states_epoch"): "--smm-epoch of the recipe reading the states"}
+
+
+def field_docs(cls: type) -> dict[str, str]:
+    """Each field's description, from whichever form the class uses: an ``Args:`` section of its docstring,
+    a string literal after the field, or a comment on the field's line."""
+    import ast
+    import inspect
+    import re
+    import textwrap
+
+    docs: dict[str, str] = {}
+    for match in re.finditer(r"^\s+([a-z_][a-z0-9_]*(?:, [a-z_][a-z0-9_]*)*): (.+(?:\n\s{12,}.+)*)",
+                             inspect.getdoc(cls) or "", re.MULTILINE):
+        for name in match.group(1).split(", "):
+            docs[name] = " ".join(match.group(2).split())
+    source = inspect.getsource(cls)
+    lines = source.splitlines()
+    body = ast.parse(textwrap.dedent(source)).body[0].body
+    for node, after in zip(body, [*body[1:], None]):
+        if not (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)):
+            continue
+        name = node.target.id
+        if isinstance(after, ast.Expr) and isinstance(getattr(after, "value", None), ast.Constant) \
+                and isinstance(after.value.value, str):
+            docs[name] = " ".join(after.value.value.split())
+        elif "#" in lines[node.lineno - 1]:
+            docs.setdefault(name, lines[node.lineno - 1].split("#", 1)[1].strip())
+    return docs
+
+
+def field_flags(config: str) -> list[Flag]:
+    """The generated flags of ``config``: one per field that :data:`FLAGS` and :data:`NOT_FLAGS` leave out and
+    whose type a flag can carry (a number, a string, a switch, a tuple of ints)."""
+    if config not in FIELD_FLAG_PREFIX:
+        return []
+    cls = _config_classes()[config]
+    covered = {f.field for f in FLAGS if f.config == config}
+    docs = field_docs(cls)
+    flags = []
+    for f in dataclasses.fields(cls):
+        if f.name in covered or (config, f.name) in NOT_FLAGS or _flag_kind(cls, f.name) is None:
+            continue
+        name = f"--{FIELD_FLAG_PREFIX[config]}-{f.name.replace('_', '-')}"
+        flags.append(Flag(config, f.name, name, docs.get(f.name) or f"{config}.{f.name}"))
+    return flags
+
+
+def _flag_kind(cls: type, field: str) -> str | None:
+    """How a generated flag carries the field: "bool", "int", "float", "str", "ints" (a tuple of ints) or None."""
+    hint = typing.get_type_hints(cls)[field]
+    args = [a for a in typing.get_args(hint) if a is not type(None)]
+    base = args[0] if typing.get_origin(hint) is typing.Union or type(None) in typing.get_args(hint) else hint
+    if base in (bool, int, float, str):
+        return base.__name__
+    if typing.get_origin(hint) is tuple and typing.get_args(hint) in ((int, ...),):
+        return "ints"
+    return None
+
+
+def all_flags() -> list[Flag]:
+    """:data:`FLAGS` and every config's generated flags."""
+    return [*FLAGS, *(flag for config in FIELD_FLAG_PREFIX for flag in field_flags(config))]
+
+
+def _add_field_flag(parser, flag: Flag, cls: type) -> None:
+    """A generated flag: unset (None) unless given, so the recipe's defaults stand; the help shows the field's."""
+    kind, default = _flag_kind(cls, flag.field), _field_default(cls, flag.field)
+    kwargs: dict[str, Any] = {"dest": flag.dest, "default": None, "help": f"{flag.help_text} (default: {default})"}
+    if kind == "bool":
+        kwargs["action"] = argparse.BooleanOptionalAction
+    elif kind == "ints":
+        kwargs.update(type=int, nargs="+")
+    elif kind in ("int", "float"):
+        kwargs["type"] = int if kind == "int" else float
+    parser.add_argument(flag.name, **kwargs)
+
+
 def make_parser(description: str | None, configs: Sequence[str], *, unset: Sequence[str] = (),
                 defaults: dict[str, Any] | None = None) -> RecipeArgumentParser:
     """A parser with every flag of ``configs`` (config class names); ``unset`` configs default to None (their
@@ -288,6 +377,12 @@ def make_parser(description: str | None, configs: Sequence[str], *, unset: Seque
             seen.add(flag.name)
             default = None if config in unset else _field_default(classes[config], flag.field)
             _add(group, flag, classes[config], (defaults or {}).get(flag.dest, default))
+        generated = field_flags(config)
+        if generated:
+            more = parser.add_argument_group(f"{config}: every other field")
+            for flag in (f for f in generated if f.name not in seen):
+                seen.add(flag.name)
+                _add_field_flag(more, flag, classes[config])
     parser.add_check(_minimums)
     return parser
 
@@ -302,12 +397,12 @@ def _minimums(args: argparse.Namespace) -> str | None:
 def config_values(args: argparse.Namespace, config: str) -> dict[str, Any]:
     """The fields of dataclass ``config`` that parsed flags set (None values and unset switches left out)."""
     values: dict[str, Any] = {}
-    for flag in FLAGS:
+    for flag in all_flags():
         value = getattr(args, flag.dest, None) if flag.config == config else None
         if flag.switch is not None and value:
             values[flag.field] = (128, 128) if flag.field == "hidden" else flag.switch  # --paper-networks: 2 layers
         elif flag.switch is None and value is not None:
-            values[flag.field] = value
+            values[flag.field] = tuple(value) if isinstance(value, list) else value
     return values
 
 

@@ -80,3 +80,39 @@ def test_run_config_is_json(tmp_path):
     runner = StageRunner(tmp_path / "r", {"recipe": "x", "seed": 1})
     assert json.loads((tmp_path / "r" / "config.json").read_text())["run"] == {"recipe": "x", "seed": 1}
     assert runner.stage("one", lambda: 3) == 3 and runner.stage("one", lambda: 4, load=lambda: 5) == 5
+
+
+def test_every_stage_config_field_has_a_flag():
+    """Each field of the stage configs is set by a flag (a hand-named one of FLAGS, or its generated
+    ``--<config>-<field>``), or is one the recipes set themselves (NOT_FLAGS, each with its reason)."""
+    import dataclasses
+
+    from edl_torchrl.cli import FIELD_FLAG_PREFIX, NOT_FLAGS, _config_classes, all_flags, build_config, check_args
+
+    for config in FIELD_FLAG_PREFIX:
+        flagged = {f.field for f in all_flags() if f.config == config}
+        unflagged = [f.name for f in dataclasses.fields(_config_classes()[config])
+                     if f.name not in flagged and (config, f.name) not in NOT_FLAGS]
+        assert unflagged == [], (config, unflagged)
+    args = check_args("edl", ["--learn-entropy-coeff", "0.05", "--no-learn-normalize-advantage",
+                              "--discover-hidden-sizes", "64", "64", "--learn-final-bootstrap", "never"])
+    learn, discover = build_config(args, "LearnConfig"), build_config(args, "DiscoverConfig")
+    assert (learn.entropy_coeff, learn.normalize_advantage, learn.final_bootstrap) == (0.05, False, "never")
+    assert discover.hidden_sizes == (64, 64)
+    # unset, a generated flag leaves the config's (or the recipe's) default alone
+    from edl_torchrl.stages import DiscoverConfig, LearnConfig
+
+    untouched = check_args("edl", [])
+    assert build_config(untouched, "LearnConfig") == LearnConfig()
+    assert build_config(untouched, "DiscoverConfig") == DiscoverConfig()
+    assert "transitions in the buffer before the first update" in " ".join(recipe_parser("metra").format_help().split())
+
+
+def test_a_sweep_grid_takes_a_generated_flag(tmp_path):
+    from edl_torchrl.studies.sweep import SweepError, SweepSpec, parse_grid, plan_trials
+
+    spec = SweepSpec(recipe="edl", seeds=(0,), grid=parse_grid(["learn-entropy-coeff=0.01,0.05"]))
+    trials = plan_trials(spec, tmp_path / "sweep")
+    assert [t.argv[t.argv.index("--learn-entropy-coeff") + 1] for t in trials] == ["0.01", "0.05"]
+    with pytest.raises(SweepError):
+        plan_trials(SweepSpec(recipe="edl", seeds=(0,), grid=parse_grid(["learn-no-such-field=1,2"])), tmp_path / "x")
