@@ -365,8 +365,8 @@ class CompiledLoss:
         padded = -(-rows // self.pad_rows) * self.pad_rows
         positions = torch.arange(padded, device=batch.device)
         out = self._run(batch[positions % rows] if padded != rows else batch)
-        if self.eager:
-            return out
+        if self.eager:  # the first compile failed: the eager loss of the real rows, not of the padded ones
+            return self.loss_module(batch)
         weight = (positions < rows).to(torch.get_default_dtype()) / rows
         for key, value in list(out.items()):
             if key.startswith("loss_"):
