@@ -1,14 +1,17 @@
 """Run a recipe over a grid of flag values x seeds as Ray Tune trials, then summarise with CIs.
 
     python recipes/sweep.py run edl_bottleneck --seeds 0 1 2 3 4 --grid adam=original,torch -- --epochs 10
-    python recipes/sweep.py run reverse_mi --seeds 0 1 --address ray://head:10001 --cpus-per-trial 1
+    python recipes/sweep.py run reverse_mi --seeds 0 1 --address head:6379 --storage s3://bucket/sweeps   # a cluster
     python recipes/sweep.py summarize runs/sweeps/edl_bottleneck-1a2b3c4d --epochs 10 50
     python recipes/sweep.py summarize runs/a runs/b --labels fixed per_seed --out runs/a_vs_b   # side by side
 
 ``run``: one single-threaded trial per CPU (``ray.init()`` on this machine, or ``--address`` of a running
 Ray cluster); each trial writes the recipe's usual run directory ``<out>/<setting>/seed_<s>``. Flags after
 ``--`` go to every trial. Re-running the same command skips finished trials and resumes the others from
-their checkpoints. Bad recipes, flags, values or directories are refused before anything runs. At the end
+their checkpoints. On a cluster (``--address``) the checkout goes to every node with Ray's ``runtime_env``;
+with ``--storage`` (a path every node sees, or an ``s3://`` / ``gs://`` URI) the trials run on the nodes' own
+disks, are mirrored there as they run and fetched into ``--out``, and a rerun resumes them from there.
+Bad recipes, flags, values, directories or storage are refused before anything runs. At the end
 the sweep is summarised as by ``summarize``; Ctrl-C stops the trials, says how many are unfinished and exits 130
 (no summary).
 
@@ -23,7 +26,8 @@ import argparse
 import sys
 
 from edl_torchrl.cli import RECIPES
-from edl_torchrl.studies import SweepError, SweepSpec, parse_grid, run_sweep, summarize_sweep, summarize_sweeps
+from edl_torchrl.studies import (ClusterOptions, SweepError, SweepSpec, parse_grid, run_sweep, summarize_sweep,
+                                 summarize_sweeps)
 
 
 def parse_args(argv: list[str]) -> argparse.Namespace:
@@ -34,7 +38,18 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     run.add_argument("--seeds", type=int, nargs="+", required=True)
     run.add_argument("--grid", nargs="*", default=[], metavar="FLAG=V1,V2", help="flag values to sweep")
     run.add_argument("--out", default=None, help="sweep directory (default runs/sweeps/<recipe>-<hash of the grid>)")
-    run.add_argument("--address", default=None, help="join a running Ray cluster (default: start one here)")
+    run.add_argument("--address", default=None, help="join a running Ray cluster (default: start one here); "
+                     "this checkout is shipped to its nodes")
+    run.add_argument("--storage", default=None,
+                     help="where the trials live while they run, seen by every node: a path (NFS) or a pyarrow URI "
+                          "(s3://, gs://); default: none, trials write straight into --out")
+    run.add_argument("--pip-deps", action="store_true",
+                     help="with --address: each node also installs the pinned dependencies (leave off when the "
+                          "nodes' image has them)")
+    run.add_argument("--retries", type=int, default=0,
+                     help="times Ray Tune restarts a failed trial (a lost node); it resumes from --storage")
+    run.add_argument("--sync-period", type=float, default=30.0,
+                     help="seconds between pushes of a trial's logs to --storage (checkpoints go at once)")
     run.add_argument("--cpus-per-trial", type=float, default=1.0)
     run.add_argument("--gpus-per-trial", type=float, default=0.0)
     run.add_argument("--epochs-in-summary", type=int, nargs="*", default=[], help="as summarize --epochs")
@@ -64,8 +79,10 @@ def main(argv: list[str] | None = None) -> None:
         if args.command == "run":
             spec = SweepSpec(recipe=args.recipe, seeds=tuple(args.seeds), grid=parse_grid(args.grid),
                              extra=tuple(args.extra))
-            out = run_sweep(spec, args.out, address=args.address, cpus_per_trial=args.cpus_per_trial,
-                            gpus_per_trial=args.gpus_per_trial)
+            cluster = ClusterOptions(address=args.address, storage=args.storage, pip=args.pip_deps,
+                                     retries=args.retries, sync_period=args.sync_period)
+            out = run_sweep(spec, args.out, cpus_per_trial=args.cpus_per_trial, gpus_per_trial=args.gpus_per_trial,
+                            cluster=cluster)
             print(f"sweep: summary in {summarize_sweep(out, epochs=args.epochs_in_summary)}")
         elif len(args.directories) == 1 and args.out is None:
             print(summarize_sweep(args.directories[0], epochs=args.epochs, curves=args.curves,

@@ -115,11 +115,11 @@ def test_trials_of_several_sweeps_are_named_by_their_sweep_directory(tmp_path):
     from edl_torchrl.studies.sweep import _trial_label
 
     trial = SimpleNamespace(label="seed=0")
-    plans = [(None, tmp_path / "above_room" / "edl", [], None), (None, tmp_path / "above_room" / "flat", [], None)]
-    assert _trial_label(plans, plans[0][1], trial) == "edl seed=0"
-    plans.append((None, tmp_path / "far_corner" / "edl", [], None))
-    assert _trial_label(plans, plans[2][1], trial) == "far_corner/edl seed=0"
-    assert _trial_label(plans[:1], plans[0][1], trial) == "seed=0"
+    outs = [tmp_path / "above_room" / "edl", tmp_path / "above_room" / "flat"]
+    assert _trial_label(outs, outs[0], trial) == "edl seed=0"
+    outs.append(tmp_path / "far_corner" / "edl")
+    assert _trial_label(outs, outs[2], trial) == "far_corner/edl seed=0"
+    assert _trial_label(outs[:1], outs[0], trial) == "seed=0"
 
 
 def _fake_sweep(directory, seeds, coverage_by_seed, mazes=None):

@@ -1,10 +1,10 @@
 """Studies: multi-seed sweeps of the recipes on Ray Tune, and their aggregation with confidence intervals."""
 from .summary import (SettingResults, bootstrap_ci, bootstrap_difference, load_sweep, summarize_sweep,
                       summarize_sweeps)
-from .sweep import (SEED_PLACEHOLDER, SweepError, SweepSpec, Trial, default_sweep_dir, parse_grid, plan_trials, run_sweep,
+from .sweep import (SEED_PLACEHOLDER, ClusterOptions, SweepError, SweepSpec, Trial, default_sweep_dir, parse_grid, plan_trials, run_sweep,
                     run_sweeps)
 
 __all__ = [
-    "SEED_PLACEHOLDER", "SettingResults", "SweepError", "SweepSpec", "Trial", "bootstrap_ci", "bootstrap_difference",
+    "SEED_PLACEHOLDER", "ClusterOptions", "SettingResults", "SweepError", "SweepSpec", "Trial", "bootstrap_ci", "bootstrap_difference",
     "default_sweep_dir", "load_sweep", "parse_grid", "plan_trials", "run_sweep", "run_sweeps", "summarize_sweep", "summarize_sweeps",
 ]

@@ -4,12 +4,18 @@ A sweep is a recipe, a grid of flag values and a list of seeds; every (setting, 
 a Ray Tune trial that runs the recipe script as a user would (``python recipes/<recipe>.py ...
 --seed S --out <sweep>/<setting>/seed_<S>``) in its own single-threaded process. Ray schedules one
 trial per ``--cpus-per-trial`` CPUs of the local machine (``ray.init()``) or of an existing cluster
-(``--address``; every node needs this checkout at the same path and the package installed).
+(``--address``: the checkout goes to every node with Ray's ``runtime_env``, see :mod:`.cluster`).
 
 Each trial writes the recipe's usual run directory; a trial that finished leaves
 ``trial_done.json`` there. Re-running the same sweep skips finished trials and restarts the others
 with the same ``--out``, where the recipes resume from their own checkpoints. ``sweep.json`` records
 what the directory holds; a different recipe, grid or set of trailing flags is refused.
+
+Without ``storage`` the trials write straight into ``--out`` (one machine, or a cluster that shares that
+disk). With ``storage`` (a path every node sees, or an ``s3://`` / ``gs://`` URI) each trial runs in its Ray
+trial directory on its node and is mirrored to ``<storage>/<out's name>/`` as it runs (:mod:`.storage`);
+the driver pulls every trial back into ``--out``, and a rerun resumes each unfinished trial from its last
+synced checkpoint, on whichever node Ray gives it.
 """
 from __future__ import annotations
 
@@ -20,6 +26,7 @@ import json
 import math
 import os
 import re
+import shutil
 import subprocess
 import sys
 import time
@@ -28,9 +35,12 @@ from pathlib import Path
 from typing import Any
 
 from edl_torchrl.cli import RECIPES, RecipeArgumentError, recipe_parser
-from edl_torchrl.utils.run import RefusedError
+from edl_torchrl.studies.cluster import PROJECT_ROOT, ClusterInputError, code_runtime_env, shipped_argv
+from edl_torchrl.studies.storage import Mirror, SweepStorage
+from edl_torchrl.utils.checkpoint import CHECKPOINT_FILE
+from edl_torchrl.utils.run import RefusedError, RunDir
 
-__all__ = ["SEED_PLACEHOLDER", "SweepError", "SweepInterrupted", "SweepSpec", "Trial", "default_sweep_dir", "parse_grid", "plan_trials",
+__all__ = ["SEED_PLACEHOLDER", "ClusterOptions", "SweepError", "SweepInterrupted", "SweepSpec", "Trial", "default_sweep_dir", "parse_grid", "plan_trials",
            "run_sweep", "run_sweeps"]
 
 SPEC_FILE = "sweep.json"
@@ -40,7 +50,7 @@ LOG_FILE = "trial.log"
 SEED_PLACEHOLDER = "{seed}"
 #: Flags the sweep sets itself on every trial.
 RESERVED_FLAGS = ("--seed", "--out", "--no-progress")
-RECIPES_DIR = Path(__file__).resolve().parents[2] / "recipes"
+RECIPES_DIR = PROJECT_ROOT / "recipes"
 
 
 class SweepError(RefusedError):
@@ -226,18 +236,21 @@ def check_directory(spec: SweepSpec, out: Path) -> SweepSpec:
 
 
 # ---------------------------------------------------------------------------------------------- running
-def run_trial_process(script: str, argv: Sequence[str], run_dir: str | os.PathLike, cwd: str | None = None) -> float:
+def run_trial_process(script: str | os.PathLike, argv: Sequence[str], run_dir: str | os.PathLike,
+                      cwd: str | os.PathLike | None = None, record: Mapping[str, Any] | None = None) -> float:
     """Run one trial's recipe in a fresh single-threaded process, logging to ``run_dir/trial.log``;
-    write ``trial_done.json`` when it succeeds. Returns its wall time; raises on failure."""
+    write ``trial_done.json`` (with ``record``: where it ran) when it succeeds. Returns its wall time;
+    raises on failure."""
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
     start = time.time()
     with open(run_dir / LOG_FILE, "ab") as log:
-        log.write(f"\n$ {sys.executable} {script} {' '.join(argv)}\n".encode())
+        where = "".join(f" [{k} {v}]" for k, v in (record or {}).items())
+        log.write(f"\n$ {sys.executable} {script} {' '.join(argv)}{where}\n".encode())
         log.flush()
-        process = subprocess.Popen([sys.executable, script, *argv], stdout=log, stderr=subprocess.STDOUT, env=env,
-                                   cwd=cwd, preexec_fn=_die_with_parent if sys.platform == "linux" else None)
+        process = subprocess.Popen([sys.executable, str(script), *argv], stdout=log, stderr=subprocess.STDOUT,
+                                   env=env, cwd=cwd, preexec_fn=_die_with_parent if sys.platform == "linux" else None)
         try:
             code = process.wait()
         except BaseException:
@@ -248,7 +261,7 @@ def run_trial_process(script: str, argv: Sequence[str], run_dir: str | os.PathLi
         tail = (run_dir / LOG_FILE).read_text(errors="replace").strip().splitlines()[-8:]
         raise RuntimeError(f"recipe exited with code {code} after {seconds:.0f} s; end of {run_dir / LOG_FILE}:\n"
                            + "\n".join(tail))
-    (run_dir / DONE_FILE).write_text(json.dumps({"seconds": seconds, "argv": list(argv),
+    (run_dir / DONE_FILE).write_text(json.dumps({"seconds": seconds, "argv": list(argv), **(record or {}),
                                                  "finished": time.strftime("%Y-%m-%d %H:%M:%S")}))
     return seconds
 
@@ -263,12 +276,38 @@ def _die_with_parent() -> None:
 
 
 def _ray_trial(config: dict) -> None:
-    """The Ray Tune trainable: one trial, then its final scalar metrics reported to Tune."""
+    """The Ray Tune trainable: one trial, then its final scalar metrics reported to Tune. The recipe is
+    this worker's copy (on a cluster, the shipped one); with storage it runs in the Ray trial directory,
+    resumed from and mirrored to the storage."""
+    import ray
     from ray import tune
 
     trial = config["trial"]
-    seconds = run_trial_process(trial["script"], trial["argv"], trial["run_dir"], cwd=trial["cwd"])
-    tune.report({"trial_seconds": seconds, **_final_scalars(Path(trial["run_dir"]))})
+    script = RECIPES_DIR / trial["recipe_file"]
+    cwd = trial["cwd"] or str(PROJECT_ROOT)
+    record = {"node": ray.get_runtime_context().get_node_id(), "code": str(PROJECT_ROOT)}
+    if trial["storage"] is None:
+        run_dir = Path(trial["run_dir"])
+        seconds = run_trial_process(script, [*trial["argv"], "--out", str(run_dir)], run_dir, cwd=cwd, record=record)
+    else:
+        storage = SweepStorage(trial["storage"])
+        run_dir = Path(tune.get_context().get_trial_dir()) / "run"
+        if storage.pull(trial["key"], run_dir):
+            record["resumed_from"] = storage.path(trial["key"])
+        with Mirror(storage, trial["key"], run_dir, urgent=(CHECKPOINT_FILE, RunDir.STAGES),
+                    period=trial["sync_period"]):
+            seconds = run_trial_process(script, [*trial["argv"], "--out", str(run_dir)], run_dir, cwd=cwd,
+                                        record=record)
+        scalars = _final_scalars(run_dir)
+        shutil.rmtree(run_dir, ignore_errors=True)  # all of it is in storage: the node's disk is not its home
+        tune.report({"trial_seconds": seconds, **scalars})
+        return
+    tune.report({"trial_seconds": seconds, **_final_scalars(run_dir)})
+
+
+def _trial_dirname(trial) -> str:
+    """Ray Tune's name for a trial's directory: the sweep's name for it (``default-seed_0``) and Tune's id."""
+    return f"{_slug(trial.config['trial']['key'])}_{trial.trial_id}"
 
 
 def _final_scalars(run_dir: Path) -> dict[str, float]:
@@ -281,7 +320,8 @@ def _final_scalars(run_dir: Path) -> dict[str, float]:
 
 
 class _Progress:
-    """One line per finished trial, with the overall ETA (a Ray Tune callback, built lazily)."""
+    """One line per finished trial, with the overall ETA (a Ray Tune callback, built lazily, that also
+    fetches each ended trial from storage)."""
 
     def __init__(self, total: int, done_before: int, concurrency: int, name: str = "sweep") -> None:
         self.total, self.done, self.concurrency, self.name = total, done_before, max(1, concurrency), name
@@ -321,9 +361,11 @@ class _Progress:
                 progress.start(trial)
 
             def on_trial_complete(self, iteration, trials, trial, **info):
+                _pull_back(trial.config["trial"])  # the driver's copy is there as soon as a trial ends
                 progress.finish(trial)
 
             def on_trial_error(self, iteration, trials, trial, **info):
+                _pull_back(trial.config["trial"])
                 progress.finish(trial, error=True)
 
         return Callback()
@@ -347,8 +389,9 @@ def _check_reachable(address: str, timeout: float = 5.0) -> None:
         raise SweepError(f"no Ray cluster at --address {address}: {err}") from None
 
 
-def connect_ray(address: str | None, cpus_per_trial: float, gpus_per_trial: float) -> float:
-    """``ray.init`` (local, all cores; or ``address``); returns how many trials fit at once."""
+def connect_ray(address: str | None, cpus_per_trial: float, gpus_per_trial: float,
+                runtime_env: Mapping[str, Any] | None = None) -> float:
+    """``ray.init`` (local, all cores; or ``address``, with ``runtime_env``); returns how many trials fit at once."""
     import ray
 
     if cpus_per_trial <= 0 or gpus_per_trial < 0:
@@ -358,7 +401,7 @@ def connect_ray(address: str | None, cpus_per_trial: float, gpus_per_trial: floa
         _check_reachable(address)
     try:
         if address:
-            ray.init(address=address, **kwargs)
+            ray.init(address=address, runtime_env=dict(runtime_env) if runtime_env else None, **kwargs)
         else:
             ray.init(num_cpus=os.cpu_count(), **kwargs)
     except (ConnectionError, RuntimeError, ValueError) as err:
@@ -374,65 +417,150 @@ def connect_ray(address: str | None, cpus_per_trial: float, gpus_per_trial: floa
     return min(fit, gpus // gpus_per_trial) if gpus_per_trial else fit
 
 
+@dataclasses.dataclass(frozen=True)
+class ClusterOptions:
+    """Where a sweep runs: ``address`` of a Ray cluster (None: start one here), ``storage`` that every node
+    reads (None: trials write straight into ``--out``), ``pip``: also install the pinned dependencies on each
+    node, ``retries``: times Tune restarts a trial that failed (e.g. its node died; it resumes from storage),
+    ``sync_period``: seconds between pushes of a trial's other files (checkpoints go at once)."""
+
+    address: str | None = None
+    storage: str | None = None
+    pip: bool = False
+    retries: int = 0
+    sync_period: float = 30.0
+
+    def check(self) -> None:
+        if self.retries < 0 or self.sync_period <= 0:
+            raise SweepError(f"--retries must be >= 0 and --sync-period > 0, got {self.retries}, {self.sync_period}")
+        if self.pip and not self.address:
+            raise SweepError("--pip-deps installs the dependencies on a cluster's nodes; it needs --address")
+
+
 def run_sweep(spec: SweepSpec, out: str | os.PathLike | None = None, *, address: str | None = None,
-              cpus_per_trial: float = 1.0, gpus_per_trial: float = 0.0) -> Path:
+              cpus_per_trial: float = 1.0, gpus_per_trial: float = 0.0, cluster: ClusterOptions | None = None) -> Path:
     """Run (or resume) the sweep ``spec`` in ``out`` (default :func:`default_sweep_dir`) on Ray Tune.
 
     Everything is checked before any trial starts (:class:`SweepError`): recipe, seeds, grid flags and
-    values (by the recipe's parser), the directory, the Ray cluster. Prints one line per finished
-    trial with the overall ETA; returns the sweep directory. Raises ``RuntimeError`` at the end if
-    trials failed (the others finish first).
+    values (by the recipe's parser), the directory, the storage, the Ray cluster. Prints one line per
+    finished trial with the overall ETA; returns the sweep directory. Raises ``RuntimeError`` at the end if
+    trials failed (the others finish first). ``cluster`` (or just ``address``) says where it runs.
     """
     out = Path(out) if out is not None else default_sweep_dir(spec)
-    run_sweeps([(spec, out)], address=address, cpus_per_trial=cpus_per_trial, gpus_per_trial=gpus_per_trial)
+    cluster = cluster or ClusterOptions(address=address)
+    run_sweeps([(spec, out)], cpus_per_trial=cpus_per_trial, gpus_per_trial=gpus_per_trial, cluster=cluster)
     return out
 
 
-def _trial_label(plans, out: Path, trial) -> str:
+def _trial_label(outs: Sequence[Path], out: Path, trial) -> str:
     """A trial's name in progress lines and failure reports: with several sweeps, its sweep directory
     relative to theirs in common (e.g. ``bottleneck_above_room/edl seed=0``), so trials of one recipe differ."""
-    if len(plans) == 1:
+    if len(outs) == 1:
         return trial.label
-    root = Path(os.path.commonpath([str(o.resolve()) for _, o, _, _ in plans]))
+    root = Path(os.path.commonpath([str(o.resolve()) for o in outs]))
     return f"{out.resolve().relative_to(root).as_posix()} {trial.label}"
 
 
+def _open_storage(cluster: ClusterOptions, spec: SweepSpec, out: Path) -> SweepStorage | None:
+    """The sweep's directory in ``cluster.storage`` (``<storage>/<out's name>``), refused when it holds
+    another sweep or cannot be read."""
+    if cluster.storage is None:
+        return None
+    uri = cluster.storage.rstrip("/") + "/" + out.resolve().name
+    try:
+        storage = SweepStorage(uri)
+        stored = storage.read_text(SPEC_FILE)
+    except (OSError, ValueError) as err:
+        raise SweepError(f"cannot read the storage {uri}: {str(err).splitlines()[0]}") from None
+    if stored is not None and json.loads(stored) and SweepSpec.from_json(json.loads(stored)).identity() != spec.identity():
+        raise SweepError(f"the storage {uri} holds another sweep ({json.loads(stored)}); use another --out or --storage")
+    return storage
+
+
+def _plan(spec: SweepSpec, out: Path, cluster: ClusterOptions):
+    """Trials, record, storage of one sweep; storage's copies of its trials pulled into ``out`` first."""
+    trials = plan_trials(spec, out)
+    record = check_directory(spec, out)
+    storage = _open_storage(cluster, spec, out)
+    if storage is not None:
+        for trial in trials:
+            storage.pull(_trial_key(out, trial), trial.run_dir)
+    return out, trials, record, storage
+
+
+def _trial_key(out: Path, trial: Trial) -> str:
+    return trial.run_dir.relative_to(out).as_posix()
+
+
+def _trial_config(spec: SweepSpec, out: Path, trial: Trial, storage: SweepStorage | None, cluster: ClusterOptions,
+                  label: str) -> dict[str, Any]:
+    argv = list(trial.argv)
+    at = argv.index("--out")
+    flags = argv[:at] + argv[at + 2:]
+    if cluster.address:
+        try:
+            flags = shipped_argv(flags)
+        except ClusterInputError as err:
+            raise SweepError(f"{label}: {err}") from None
+    return {"recipe_file": RECIPES[spec.recipe][0], "argv": flags, "run_dir": str(trial.run_dir.resolve()),
+            "key": _trial_key(out, trial), "label": label, "cwd": None if cluster.address else os.getcwd(),
+            "storage": storage.uri if storage else None, "sync_period": cluster.sync_period}
+
+
+def _pull_back(config: Mapping[str, Any]) -> None:
+    """The driver's copy of a trial from storage (no-op for trials that write into ``--out``)."""
+    if config["storage"] is not None:
+        try:
+            SweepStorage(config["storage"]).pull(config["key"], Path(config["run_dir"]))
+        except OSError as err:
+            print(f"sweep: could not fetch {config['label']} from {config['storage']}: {err}", file=sys.stderr)
+
+
 def run_sweeps(sweeps, *, address: str | None = None, cpus_per_trial: float = 1.0, gpus_per_trial: float = 0.0,
-               name: str = "sweep") -> None:
+               name: str = "sweep", cluster: ClusterOptions | None = None) -> None:
     """Run several ``(SweepSpec, out)`` sweeps as one Ray Tune run: their trials share the cluster (e.g. the
     runs of one paper figure, whatever their recipes). Checks, resume and progress as :func:`run_sweep`."""
-    plans = []
-    for spec, out in sweeps:
-        out = Path(out)
-        trials = plan_trials(spec, out)
-        plans.append((spec, out, trials, check_directory(spec, out)))
-    total = sum(len(trials) for _, _, trials, _ in plans)
-    pending = [(spec, out, t) for spec, out, trials, _ in plans for t in trials if not t.finished]
-    intro = (f"{name}: {', '.join(sorted({spec.recipe for spec, *_ in plans}))}, {total} trials "
+    cluster = cluster or ClusterOptions(address=address)
+    cluster.check()
+    plans = [_plan(spec, Path(out), cluster) for spec, out in sweeps]
+    total = sum(len(trials) for _, trials, _, _ in plans)
+    pending = [(spec, out, t, storage) for (spec, _), (out, trials, _, storage) in zip(sweeps, plans)
+               for t in trials if not t.finished]
+    intro = (f"{name}: {', '.join(sorted({spec.recipe for spec, _ in sweeps}))}, {total} trials "
              f"({total - len(pending)} already finished)")
     if not pending:
         print(intro, flush=True)
         return
+    outs = [out for out, *_ in plans]
+    configs = [_trial_config(spec, out, t, storage, cluster, _trial_label(outs, out, t))
+               for spec, out, t, storage in pending]
+    runtime_env = None
+    if cluster.address:
+        try:
+            runtime_env = code_runtime_env(pip=cluster.pip, exclude=_excluded_outs(out for out, *_ in plans))
+        except ClusterInputError as err:
+            raise SweepError(str(err)) from None
     os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")  # our one line per trial instead of Tune's tables
     import ray
     from ray import tune
 
-    concurrency = connect_ray(address, cpus_per_trial, gpus_per_trial)
+    concurrency = connect_ray(cluster.address, cpus_per_trial, gpus_per_trial, runtime_env)
     print(f"{intro}; {int(concurrency)} at a time", flush=True)
-    for _, out, _, record in plans:
+    for out, _, record, storage in plans:
         out.mkdir(parents=True, exist_ok=True)
         (out / SPEC_FILE).write_text(json.dumps(record.to_json(), indent=1))
+        if storage is not None:
+            storage.write_text(SPEC_FILE, json.dumps(record.to_json(), indent=1))
     progress = _Progress(total, total - len(pending), int(min(concurrency, len(pending))), name)
-    configs = [{"script": str(RECIPES_DIR / RECIPES[spec.recipe][0]), "argv": list(t.argv),
-                "run_dir": str(t.run_dir.resolve()), "label": _trial_label(plans, out, t),
-                "cwd": os.getcwd()} for spec, out, t in pending]
     trainable = tune.with_resources(_ray_trial, {"cpu": cpus_per_trial, "gpu": gpus_per_trial})
-    storage = (plans[0][1] / "_ray").resolve()
+    first_storage = plans[0][3]
     tuner = tune.Tuner(
         trainable,
         param_space={"trial": tune.grid_search(configs)},
-        tune_config=tune.TuneConfig(reuse_actors=True),
-        run_config=tune.RunConfig(name=time.strftime("run-%Y%m%d-%H%M%S"), storage_path=str(storage), verbose=0,
+        tune_config=tune.TuneConfig(reuse_actors=True, trial_dirname_creator=_trial_dirname),
+        run_config=tune.RunConfig(name=time.strftime("run-%Y%m%d-%H%M%S"), verbose=0,
+                                  storage_path=first_storage.tune_path if first_storage else str((plans[0][0] / "_ray").resolve()),
+                                  failure_config=tune.FailureConfig(max_failures=cluster.retries),
                                   callbacks=[progress.callback()]),
     )
     try:
@@ -441,10 +569,23 @@ def run_sweeps(sweeps, *, address: str | None = None, cpus_per_trial: float = 1.
         pass
     finally:
         ray.shutdown()
+        for config in configs:
+            _pull_back(config)
     if progress.failed:
         raise RuntimeError(f"{len(progress.failed)} trial(s) failed: {'; '.join(progress.failed)}; see their trial.log")
-    unfinished = [config["label"] for config, (_, _, t) in zip(configs, pending) if not t.finished]
+    unfinished = [config["label"] for config, (_, _, t, _) in zip(configs, pending) if not t.finished]
     if unfinished:
         shown = "; ".join(unfinished[:3]) + ("; ..." if len(unfinished) > 3 else "")
         raise SweepInterrupted(f"interrupted with {len(unfinished)} of {total} trials unfinished ({shown}); rerun the "
                                "same command to resume")
+
+
+def _excluded_outs(outs) -> list[str]:
+    """Sweep directories inside the checkout, left out of the code Ray ships."""
+    excluded = []
+    for out in outs:
+        try:
+            excluded.append(out.resolve().relative_to(PROJECT_ROOT).as_posix())
+        except ValueError:
+            continue
+    return excluded
