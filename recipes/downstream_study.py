@@ -18,6 +18,7 @@ import torch
 from edl_torchrl.cli import run_main
 from edl_torchrl.downstream import TASKS
 from edl_torchrl.pipelines.downstream_study import run_downstream_study
+from edl_torchrl.studies import ClusterOptions
 
 
 def parse_skills(items) -> dict:
@@ -39,14 +40,15 @@ def main(argv=None) -> dict:
     parser.add_argument("--skills", nargs="+", default=[], metavar="LABEL=PATTERN")
     parser.add_argument("--seeds", type=int, nargs="+", required=True)
     parser.add_argument("--out", default="runs/downstream_study")
-    parser.add_argument("--address", default=None, help="a running Ray cluster (default: start one here)")
+    ClusterOptions.add_arguments(parser)
     parser.add_argument("--cpus-per-trial", type=float, default=1.0,
                         help="CPUs reserved per trial (trials run one per CPU by default)")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     try:
         skills = parse_skills(args.skills)
-        numbers = run_downstream_study(args.out, args.tasks, skills, args.seeds, extra=extra, address=args.address,
+        numbers = run_downstream_study(args.out, args.tasks, skills, args.seeds, extra=extra,
+                                       cluster=ClusterOptions.from_args(args),
                                        cpus_per_trial=args.cpus_per_trial)
     except ValueError as err:
         parser.error(str(err))

@@ -21,6 +21,7 @@ import torch
 
 from edl_torchrl.cli import run_main
 from edl_torchrl.paper import DEFAULTS, FIGURES, run_figure
+from edl_torchrl.studies import ClusterOptions
 
 
 def main(argv=None) -> dict:
@@ -30,12 +31,13 @@ def main(argv=None) -> dict:
     parser.add_argument("--seeds", type=int, default=None, help="seeds 0..N-1 (default: the figure's)")
     parser.add_argument("--epochs", type=int, default=None, help="Learn epochs of every run (default: the figure's)")
     parser.add_argument("--out", default="runs/paper")
-    parser.add_argument("--address", default=None, help="a running Ray cluster (default: start one here)")
+    ClusterOptions.add_arguments(parser)
     args = parser.parse_args(argv)
     if (args.seeds is not None and args.seeds < 1) or (args.epochs is not None and args.epochs < 1):
         parser.error("--seeds and --epochs must be >= 1")
     torch.set_num_threads(1)
-    numbers = run_figure(args.figure, seeds=args.seeds, epochs=args.epochs, out=args.out, address=args.address)
+    numbers = run_figure(args.figure, seeds=args.seeds, epochs=args.epochs, out=args.out,
+                         cluster=ClusterOptions.from_args(args))
     print(json.dumps({k: v for k, v in numbers.items() if k not in ("reverse", "forward")}, indent=1)[:3000])
     return numbers
 

@@ -38,18 +38,7 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     run.add_argument("--seeds", type=int, nargs="+", required=True)
     run.add_argument("--grid", nargs="*", default=[], metavar="FLAG=V1,V2", help="flag values to sweep")
     run.add_argument("--out", default=None, help="sweep directory (default runs/sweeps/<recipe>-<hash of the grid>)")
-    run.add_argument("--address", default=None, help="join a running Ray cluster (default: start one here); "
-                     "this checkout is shipped to its nodes")
-    run.add_argument("--storage", default=None,
-                     help="where the trials live while they run, seen by every node: a path (NFS) or a pyarrow URI "
-                          "(s3://, gs://); default: none, trials write straight into --out")
-    run.add_argument("--pip-deps", action="store_true",
-                     help="with --address: each node also installs the pinned dependencies (leave off when the "
-                          "nodes' image has them)")
-    run.add_argument("--retries", type=int, default=0,
-                     help="times Ray Tune restarts a failed trial (a lost node); it resumes from --storage")
-    run.add_argument("--sync-period", type=float, default=30.0,
-                     help="seconds between pushes of a trial's logs to --storage (checkpoints go at once)")
+    ClusterOptions.add_arguments(run)
     run.add_argument("--cpus-per-trial", type=float, default=1.0)
     run.add_argument("--gpus-per-trial", type=float, default=0.0)
     run.add_argument("--epochs-in-summary", type=int, nargs="*", default=[], help="as summarize --epochs")
@@ -79,10 +68,8 @@ def main(argv: list[str] | None = None) -> None:
         if args.command == "run":
             spec = SweepSpec(recipe=args.recipe, seeds=tuple(args.seeds), grid=parse_grid(args.grid),
                              extra=tuple(args.extra))
-            cluster = ClusterOptions(address=args.address, storage=args.storage, pip=args.pip_deps,
-                                     retries=args.retries, sync_period=args.sync_period)
             out = run_sweep(spec, args.out, cpus_per_trial=args.cpus_per_trial, gpus_per_trial=args.gpus_per_trial,
-                            cluster=cluster)
+                            cluster=ClusterOptions.from_args(args))
             print(f"sweep: summary in {summarize_sweep(out, epochs=args.epochs_in_summary)}")
         elif len(args.directories) == 1 and args.out is None:
             print(summarize_sweep(args.directories[0], epochs=args.epochs, curves=args.curves,

@@ -179,6 +179,9 @@ class _Nodes:
         for proc in self.procs:
             self.kill(proc)
         address = f"127.0.0.1:{self.port}".encode()
+        current = Path("/tmp/ray/ray_current_cluster")  # `ray start --head` names itself there; `ray stop` would unname it
+        if current.exists() and str(self.port).encode() in current.read_bytes():
+            current.unlink()
         for entry in Path("/proc").iterdir():
             try:
                 if entry.name.isdigit() and address in (entry / "cmdline").read_bytes():

@@ -4,16 +4,22 @@ Ray Tune sweeps of the recipes (resumable: finished runs are kept), then writes 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from edl_torchrl.paper.plans import DEFAULTS, FIGURES, figure_runs, run_dir
+
+if TYPE_CHECKING:
+    from edl_torchrl.studies import ClusterOptions
 
 __all__ = ["DEFAULTS", "FIGURES", "run_figure", "run_dir"]
 
 
 def run_figure(figure: str, *, seeds: int | None = None, epochs: int | None = None, out: str | Path = "runs/paper",
-               address: str | None = None, recipe_flags: dict[str, list[str]] | None = None) -> dict:
+               address: str | None = None, recipe_flags: dict[str, list[str]] | None = None,
+               cluster: ClusterOptions | None = None) -> dict:
     """Train (or resume) ``figure``'s runs, then draw it; returns the figure's numbers. ``recipe_flags``
-    (recipe -> flags) adds flags to every run of that recipe (e.g. smaller budgets)."""
+    (recipe -> flags) adds flags to every run of that recipe (e.g. smaller budgets); ``cluster`` (or just
+    ``address``) says where the runs go."""
     from edl_torchrl.eval import save_figure
     from edl_torchrl.paper.figures import BUILDERS
     from edl_torchrl.studies import run_sweeps
@@ -29,7 +35,7 @@ def run_figure(figure: str, *, seeds: int | None = None, epochs: int | None = No
     for phase in sorted({p.phase for p in plans}):
         sweeps = [(p.spec(tuple(range(seeds)), (recipe_flags or {}).get(p.recipe, ())), out / "runs" / p.maze / p.name)
                   for p in plans if p.phase == phase]
-        run_sweeps(sweeps, address=address, name=f"{figure} (phase {phase + 1})")
+        run_sweeps(sweeps, address=address, name=f"{figure} (phase {phase + 1})", cluster=cluster)
     fig, numbers = BUILDERS[figure](out, list(range(seeds)))
     numbers = {"figure": figure, "shows": what, "seeds": seeds, "epochs": epochs or None, **numbers,
                "runs": sorted({str(run_dir(out, p.maze, p.name, 0).parent.parent) for p in plans})}

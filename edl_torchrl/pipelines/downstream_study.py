@@ -12,7 +12,7 @@ import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-from edl_torchrl.studies import SEED_PLACEHOLDER, SweepSpec, bootstrap_ci, load_sweep, run_sweeps
+from edl_torchrl.studies import SEED_PLACEHOLDER, ClusterOptions, SweepSpec, bootstrap_ci, load_sweep, run_sweeps
 
 __all__ = ["FLAT", "check_study_skills", "plot_downstream_study", "run_downstream_study", "study_numbers",
            "study_sweeps"]
@@ -54,13 +54,16 @@ def check_study_skills(tasks: Sequence[str], skills: Mapping[str, str], seeds: S
 
 
 def run_downstream_study(out: str | Path, tasks: Sequence[str], skills: Mapping[str, str], seeds: Sequence[int],
-                         extra: Sequence[str] = (), address: str | None = None, cpus_per_trial: float = 1.0) -> dict:
+                         extra: Sequence[str] = (), address: str | None = None, cpus_per_trial: float = 1.0,
+                         cluster: ClusterOptions | None = None) -> dict:
     """Check, run (or resume) every sweep as one Ray Tune run, then write ``out/downstream.json``,
     ``out/downstream.md`` and ``out/downstream.png``; returns the numbers. ``cpus_per_trial`` as
-    :func:`~edl_torchrl.studies.run_sweeps` (2 on a 2-core machine: one trial at a time)."""
+    :func:`~edl_torchrl.studies.run_sweeps` (2 on a 2-core machine: one trial at a time); ``cluster`` (or just
+    ``address``) where they run."""
     check_study_skills(tasks, skills, seeds)
     sweeps = study_sweeps(out, tasks, skills, seeds, extra)
-    run_sweeps(list(sweeps.values()), address=address, cpus_per_trial=cpus_per_trial, name="downstream")
+    run_sweeps(list(sweeps.values()), address=address, cpus_per_trial=cpus_per_trial, name="downstream",
+               cluster=cluster)
     numbers = study_numbers(sweeps)
     out = Path(out)
     (out / "downstream.json").write_text(json.dumps(numbers, indent=1))

@@ -403,7 +403,7 @@ def connect_ray(address: str | None, cpus_per_trial: float, gpus_per_trial: floa
         if address:
             ray.init(address=address, runtime_env=dict(runtime_env) if runtime_env else None, **kwargs)
         else:
-            ray.init(num_cpus=os.cpu_count(), **kwargs)
+            ray.init(address="local", num_cpus=os.cpu_count(), **kwargs)  # new, even if `ray start` ran here
     except (ConnectionError, RuntimeError, ValueError) as err:
         where = f"at --address {address}" if address else "locally"
         raise SweepError(f"could not start or join a Ray cluster {where}: {str(err).splitlines()[0]}") from None
@@ -429,6 +429,27 @@ class ClusterOptions:
     pip: bool = False
     retries: int = 0
     sync_period: float = 30.0
+
+    @classmethod
+    def add_arguments(cls, parser) -> None:
+        """The flags of every command that runs sweeps (``--address``, ``--storage``, ...)."""
+        parser.add_argument("--address", default=None, help="join a running Ray cluster (default: start one here); "
+                            "this checkout is shipped to its nodes")
+        parser.add_argument("--storage", default=None,
+                            help="where the trials live while they run, seen by every node: a path (NFS) or a pyarrow "
+                                 "URI (s3://, gs://); default: none, trials write straight into the output directory")
+        parser.add_argument("--pip-deps", action="store_true",
+                            help="with --address: each node also installs the pinned dependencies (leave off when the "
+                                 "nodes' image has them)")
+        parser.add_argument("--retries", type=int, default=0,
+                            help="times Ray Tune restarts a failed trial (a lost node); it resumes from --storage")
+        parser.add_argument("--sync-period", type=float, default=30.0,
+                            help="seconds between pushes of a trial's logs to --storage (checkpoints go at once)")
+
+    @classmethod
+    def from_args(cls, args) -> "ClusterOptions":
+        return cls(address=args.address, storage=args.storage, pip=args.pip_deps, retries=args.retries,
+                   sync_period=args.sync_period)
 
     def check(self) -> None:
         if self.retries < 0 or self.sync_period <= 0:
