@@ -28,13 +28,16 @@ def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("figure", choices=FIGURES,
                         help="; ".join(f"{f}: {what} (default {s} seed(s), {e} epochs)" for f, (s, e, what) in DEFAULTS.items()))
-    parser.add_argument("--seeds", type=int, default=None, help="seeds 0..N-1 (default: the figure's)")
+    parser.add_argument("--seeds", type=int, nargs="+", default=None,
+                        help="the seeds to run, as in recipes/sweep.py (default: 0..N-1 for the figure's N)")
     parser.add_argument("--epochs", type=int, default=None, help="Learn epochs of every run (default: the figure's)")
     parser.add_argument("--out", default="runs/paper")
     ClusterOptions.add_arguments(parser)
     args = parser.parse_args(argv)
-    if (args.seeds is not None and args.seeds < 1) or (args.epochs is not None and args.epochs < 1):
-        parser.error("--seeds and --epochs must be >= 1")
+    if args.seeds is not None and (len(set(args.seeds)) != len(args.seeds) or min(args.seeds) < 0):
+        parser.error(f"--seeds must be distinct non-negative seeds, got {args.seeds}")
+    if args.epochs is not None and args.epochs < 1:
+        parser.error("--epochs must be >= 1")
     torch.set_num_threads(1)
     numbers = run_figure(args.figure, seeds=args.seeds, epochs=args.epochs, out=args.out,
                          cluster=ClusterOptions.from_args(args))

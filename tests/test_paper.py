@@ -42,7 +42,7 @@ def test_bottleneck_figures_share_their_runs(tmp_path):
 
 
 def test_corridor_start_dependence_and_tree_prior(tmp_path):
-    fig3 = run_figure("fig3", seeds=1, epochs=1, out=tmp_path, recipe_flags=TINY)
+    fig3 = run_figure("fig3", seeds=[0], epochs=1, out=tmp_path, recipe_flags=TINY)
     for method in ("reverse_mi", "forward_mi", "edl_oracle"):
         assert fig3["methods"][method]["start_dependence"]["n"] == 1
     assert 0 <= fig3["edl_smaller_than_both_mi_on_seeds"] <= 1
