@@ -37,6 +37,13 @@ class RecipeArgumentParser(argparse.ArgumentParser):
         super().__init__(*args, **kwargs)
         self._checks: list[Callable[[argparse.Namespace], str | None]] = []
         self._raise = False
+        self.settings: Callable[[argparse.Namespace], Any] | None = None
+
+    def parse_settings(self, args: Sequence[str] | None = None) -> Any:
+        """The pipeline's typed settings (``EDLSettings``, ...) from the flags: what the recipes pass on."""
+        if self.settings is None:
+            raise TypeError("this parser builds no settings")
+        return self.settings(self.parse_args(args))
 
     def add_check(self, check: Callable[[argparse.Namespace], str | None]) -> None:
         """``check(args)`` returns an error message, or None when the arguments are fine."""
@@ -425,9 +432,45 @@ def _reward_needs_vqvae(name: str) -> bool:
     return edl_reward_spec(name).needs_vqvae
 
 
+def edl_settings(args: argparse.Namespace):
+    """:class:`~edl_torchrl.options.EDLSettings` from parsed ``edl_parser`` flags."""
+    from edl_torchrl.options import EDLSettings
+
+    return EDLSettings.build(build_config(args, "RunOptions"), build_config(args, "EDLOptions"),
+                             build_config(args, "LearnConfig"), build_config(args, "DiscoverConfig"))
+
+
+def mi_settings(args: argparse.Namespace):
+    from edl_torchrl.options import MISettings
+
+    return MISettings.build(build_config(args, "RunOptions"), build_config(args, "MIOptions"),
+                            build_config(args, "LearnConfig"))
+
+
+def metra_settings(args: argparse.Namespace):
+    from edl_torchrl.options import MetraSettings
+
+    return MetraSettings.build(build_config(args, "RunOptions"), build_config(args, "MetraOptions"),
+                               build_config(args, "MetraConfig", num_skills=args.num_skills))
+
+
+def smm_settings(args: argparse.Namespace):
+    from edl_torchrl.options import SMMSettings
+
+    return SMMSettings.build(build_config(args, "RunOptions"), build_config(args, "SMMOptions"), _smm_config(args))
+
+
+def downstream_settings(args: argparse.Namespace):
+    from edl_torchrl.options import DownstreamSettings
+
+    return DownstreamSettings.build(build_config(args, "RunOptions"), build_config(args, "DownstreamOptions"),
+                                    build_config(args, "LearnConfig"))
+
+
 def edl_parser(description: str | None = None, **defaults: Any) -> RecipeArgumentParser:
     """Flags of the EDL recipes (``defaults``: dest -> default, e.g. ``maze="bottleneck"``)."""
     p = make_parser(description, ["RunOptions", "EDLOptions", "LearnConfig", "DiscoverConfig"], defaults=defaults)
+    p.settings = edl_settings
     p.add_check(lambda a: None if a.oracle_starts <= 1 else "--oracle-starts must lie in [0, 1]")
     p.add_check(lambda a: "--oracle-starts applies to sibling pairs: use it with --reward sr"
                 if a.oracle_starts and a.reward != "sr" else None)
@@ -467,12 +510,15 @@ def _check_region(args) -> str | None:
 
 def mi_parser(description: str | None = None) -> RecipeArgumentParser:
     """Flags of the MI baselines (``recipes/reverse_mi.py``, ``recipes/forward_mi.py``)."""
-    return make_parser(description, ["RunOptions", "MIOptions", "LearnConfig"], defaults={"maze": "bottleneck"})
+    p = make_parser(description, ["RunOptions", "MIOptions", "LearnConfig"], defaults={"maze": "bottleneck"})
+    p.settings = mi_settings
+    return p
 
 
 def smm_parser(description: str | None = None) -> RecipeArgumentParser:
     """Flags of ``recipes/smm.py`` (SMMConfig flags left unset take ``SMMConfig.for_maze``'s values)."""
     p = make_parser(description, ["RunOptions", "SMMOptions", "SMMConfig"], unset=["SMMConfig"])
+    p.settings = smm_settings
     p.add_check(lambda a: "--value-network needs --sac-loss torchrl" if a.value_network and a.sac_loss != "torchrl"
                 else None)
     p.add_check(lambda a: "--actor-q first needs the fused SAC loss" if a.actor_q == "first" and a.sac_loss == "torchrl"
@@ -502,6 +548,7 @@ def _settings_error(build: Callable[[argparse.Namespace], Any]) -> Callable[[arg
 def metra_parser(description: str | None = None) -> RecipeArgumentParser:
     """Flags of ``recipes/metra.py``."""
     p = make_parser(description, ["RunOptions", "MetraOptions", "MetraConfig"])
+    p.settings = metra_settings
     p.add_check(_settings_error(lambda a: build_config(a, "MetraConfig", num_skills=a.num_skills)))
     return p
 
@@ -514,6 +561,7 @@ DOWNSTREAM_DEFAULTS = {"epochs": 10, "updates_per_epoch": 10, "adam": "torch"}
 def downstream_parser(description: str | None = None) -> RecipeArgumentParser:
     """Flags of ``recipes/downstream.py``: ``--skills RUN`` or ``--flat``, the task and the PPO budget."""
     p = make_parser(description, ["RunOptions", "DownstreamOptions", "LearnConfig"], defaults=DOWNSTREAM_DEFAULTS)
+    p.settings = downstream_settings
     p.add_check(lambda a: "give --skills RUN_DIR (a trained skills run) or --flat, not both"
                 if bool(a.skills) == bool(a.flat) else None)
     return p

@@ -1,10 +1,16 @@
-"""The recipe-level options (flags that are not a stage config field): what to run and where."""
+"""The recipe-level options (flags that are not a stage config field): what to run and where; and each
+pipeline's typed settings (these options plus its stage configs), which its recipe's flags build and the
+pipeline takes: ``run_edl(EDLSettings(...))`` runs without any argparse."""
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
-from typing import Any
+from dataclasses import asdict, dataclass, replace
+from typing import TYPE_CHECKING, Any
 
-__all__ = ["DownstreamOptions", "EDLOptions", "MetraOptions", "MIOptions", "RunOptions", "SMMOptions", "run_settings"]
+if TYPE_CHECKING:
+    from edl_torchrl.stages import DiscoverConfig, LearnConfig, MetraConfig, SMMConfig
+
+__all__ = ["DownstreamOptions", "DownstreamSettings", "EDLOptions", "EDLSettings", "MetraOptions", "MetraSettings",
+           "MIOptions", "MISettings", "RunOptions", "SMMOptions", "SMMSettings", "run_settings"]
 
 
 @dataclass
@@ -125,3 +131,85 @@ def run_settings(recipe: str, *configs: Any) -> dict[str, Any]:
             values = {"seed": values["seed"]}
         settings[type(config).__name__ if not isinstance(config, dict) else "config"] = values
     return settings
+
+
+# ------------------------------------------------------------------------------ each pipeline's settings
+# ``run.seed`` seeds the whole run and ``run.progress`` shows its bars: ``build`` copies them into the stage
+# configs that carry their own (and the number of skills into the config that sizes them), as the flags do.
+
+@dataclass(frozen=True)
+class EDLSettings:
+    """One run of the EDL pipeline (``run_edl``): Explore -> Discover -> Learn -> Evaluate."""
+
+    run: RunOptions
+    options: EDLOptions
+    learn: LearnConfig
+    discover: DiscoverConfig
+
+    @classmethod
+    def build(cls, run: RunOptions, options: EDLOptions, learn: LearnConfig | None = None,
+              discover: DiscoverConfig | None = None) -> "EDLSettings":
+        from edl_torchrl.stages import DiscoverConfig, LearnConfig
+
+        return cls(run, options, replace(learn or LearnConfig(), seed=run.seed, progress=run.progress),
+                   replace(discover or DiscoverConfig(), codebook_size=options.skills))
+
+
+@dataclass(frozen=True)
+class MISettings:
+    """One run of an MI baseline (``run_mi``)."""
+
+    run: RunOptions
+    options: MIOptions
+    learn: LearnConfig
+
+    @classmethod
+    def build(cls, run: RunOptions, options: MIOptions, learn: LearnConfig | None = None) -> "MISettings":
+        from edl_torchrl.stages import LearnConfig
+
+        return cls(run, options, replace(learn or LearnConfig(), seed=run.seed, progress=run.progress))
+
+
+@dataclass(frozen=True)
+class MetraSettings:
+    """One METRA run (``run_metra``)."""
+
+    run: RunOptions
+    options: MetraOptions
+    metra: MetraConfig
+
+    @classmethod
+    def build(cls, run: RunOptions, options: MetraOptions, metra: MetraConfig | None = None) -> "MetraSettings":
+        from edl_torchrl.stages import MetraConfig
+
+        return cls(run, options, replace(metra or MetraConfig(), num_skills=options.skills))
+
+
+@dataclass(frozen=True)
+class SMMSettings:
+    """One SMM run (``run_smm``); ``smm`` defaults to ``SMMConfig.for_maze(options.maze)``."""
+
+    run: RunOptions
+    options: SMMOptions
+    smm: SMMConfig
+
+    @classmethod
+    def build(cls, run: RunOptions, options: SMMOptions, smm: SMMConfig | None = None) -> "SMMSettings":
+        from edl_torchrl.stages import SMMConfig
+
+        return cls(run, options, smm or SMMConfig.for_maze(options.maze))
+
+
+@dataclass(frozen=True)
+class DownstreamSettings:
+    """One downstream run (``run_downstream``): a controller over skills (or flat PPO) on a sparse task."""
+
+    run: RunOptions
+    options: DownstreamOptions
+    learn: LearnConfig
+
+    @classmethod
+    def build(cls, run: RunOptions, options: DownstreamOptions, learn: LearnConfig | None = None) -> "DownstreamSettings":
+        from edl_torchrl.stages import LearnConfig
+
+        return cls(run, options, replace(learn or LearnConfig(), seed=run.seed, progress=run.progress))

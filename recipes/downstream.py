@@ -18,7 +18,7 @@ from edl_torchrl.pipelines.downstream import run_downstream
 
 
 def main(argv=None) -> dict:
-    return run_downstream(downstream_parser(__doc__).parse_args(argv))
+    return run_downstream(downstream_parser(__doc__).parse_settings(argv))
 
 
 if __name__ == "__main__":

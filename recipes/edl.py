@@ -27,7 +27,7 @@ from edl_torchrl.pipelines.edl import run_edl
 
 
 def main(argv=None) -> dict:
-    return run_edl(edl_parser(__doc__).parse_args(argv), recipe="edl")
+    return run_edl(edl_parser(__doc__).parse_settings(argv), recipe="edl")
 
 
 if __name__ == "__main__":

@@ -24,8 +24,8 @@ from edl_torchrl.pipelines.edl import run_edl
 
 
 def main(argv=None) -> dict:
-    args = edl_parser(__doc__, maze="bottleneck", reward="sr", explore="oracle").parse_args(argv)
-    return run_edl(args, recipe="edl_bottleneck", default_out=f"runs/edl_bottleneck_s{args.seed}")
+    settings = edl_parser(__doc__, maze="bottleneck", reward="sr", explore="oracle").parse_settings(argv)
+    return run_edl(settings, recipe="edl_bottleneck", default_out=f"runs/edl_bottleneck_s{settings.run.seed}")
 
 
 if __name__ == "__main__":

@@ -30,8 +30,8 @@ from edl_torchrl.pipelines.edl import run_edl
 
 
 def main(argv=None) -> dict:
-    args = edl_parser(__doc__, **WHOLE_MAZE_DEFAULTS).parse_args(argv)
-    return run_edl(args, recipe="edl_whole_maze", default_out=f"runs/edl_whole_maze_s{args.seed}")
+    settings = edl_parser(__doc__, **WHOLE_MAZE_DEFAULTS).parse_settings(argv)
+    return run_edl(settings, recipe="edl_whole_maze", default_out=f"runs/edl_whole_maze_s{settings.run.seed}")
 
 
 if __name__ == "__main__":

@@ -11,7 +11,7 @@ from edl_torchrl.pipelines.mi import run_mi
 
 
 def main(argv=None) -> dict:
-    return run_mi(mi_parser(__doc__).parse_args(argv), method="forward_mi")
+    return run_mi(mi_parser(__doc__).parse_settings(argv), method="forward_mi")
 
 
 if __name__ == "__main__":

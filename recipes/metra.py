@@ -19,7 +19,7 @@ from edl_torchrl.pipelines.metra import run_metra
 
 
 def main(argv=None) -> dict:
-    return run_metra(metra_parser(__doc__).parse_args(argv))
+    return run_metra(metra_parser(__doc__).parse_settings(argv))
 
 
 if __name__ == "__main__":

@@ -13,7 +13,7 @@ from edl_torchrl.pipelines.mi import run_mi
 
 
 def main(argv=None) -> dict:
-    return run_mi(mi_parser(__doc__).parse_args(argv), method="reverse_mi")
+    return run_mi(mi_parser(__doc__).parse_settings(argv), method="reverse_mi")
 
 
 if __name__ == "__main__":

@@ -15,7 +15,7 @@ from edl_torchrl.pipelines.smm import run_smm
 
 
 def main(argv=None) -> dict:
-    return run_smm(smm_parser(__doc__).parse_args(argv))
+    return run_smm(smm_parser(__doc__).parse_settings(argv))
 
 
 if __name__ == "__main__":

@@ -9,9 +9,9 @@ from edl_torchrl.pipelines.mi import run_mi
 def test_edl_covers_more_of_the_bottleneck_maze_than_reverse_mi(tmp_path):
     common = ["--epochs", "4", "--updates-per-epoch", "10", "--eval-rollouts", "5", "--no-progress", "--seed", "0"]
     common += ["--batch-episodes", "20"]
-    edl = run_edl(edl_parser(maze="bottleneck").parse_args([*common, "--vqvae-iterations", "3000", "--out",
+    edl = run_edl(edl_parser(maze="bottleneck").parse_settings([*common, "--vqvae-iterations", "3000", "--out",
                                                              str(tmp_path / "edl")]), "edl_bottleneck")
-    mi = run_mi(mi_parser().parse_args([*common, "--maze", "bottleneck", "--out", str(tmp_path / "rmi")]), "reverse_mi")
+    mi = run_mi(mi_parser().parse_settings([*common, "--maze", "bottleneck", "--out", str(tmp_path / "rmi")]), "reverse_mi")
     # measured at this budget: EDL 0.49 / 0.56, reverse MI 0.16 / 0.05 (seeds 0 / 1)
     assert edl["cell_coverage"] >= mi["cell_coverage"] + 0.15, (edl["cell_coverage"], mi["cell_coverage"])
     assert edl["skills_outside_by_mean"] > mi["skills_outside_by_mean"]

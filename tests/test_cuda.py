@@ -56,7 +56,7 @@ def test_edl_sibling_rivalry_and_smm_on_cuda(tmp_path):
     from edl_torchrl.cli import edl_parser
     from edl_torchrl.pipelines.edl import run_edl
 
-    final = run_edl(edl_parser(maze="bottleneck").parse_args([
+    final = run_edl(edl_parser(maze="bottleneck").parse_settings([
         "--epochs", "1", "--updates-per-epoch", "2", "--batch-episodes", "4", "--vqvae-iterations", "100",
         "--num-samples", "256", "--eval-rollouts", "2", "--no-progress", "--device", CUDA, "--out", str(tmp_path / "edl")]))
     assert 0 < final["cell_coverage"] <= 1

@@ -201,7 +201,7 @@ def test_whole_maze_recipe_builds_checks_and_reuses_its_distance(tmp_path):
             "--num-samples", "512", "--graph-nodes", "256", "--eval-rollouts", "2", "--no-progress"]
     parser = edl_parser(maze="bottleneck", distance="graph", shaping=1.0)
     out = tmp_path / "wm"
-    final = run_edl(parser.parse_args([*tiny, "--out", str(out)]), "edl_whole_maze")
+    final = run_edl(parser.parse_settings([*tiny, "--out", str(out)]), "edl_whole_maze")
     assert {"cell_coverage", "skills_reaching_goal", "skills_outside_by_mean"} <= set(final)
     assert (out / "distance" / "graph_distance.pt").exists() and (out / "distance_landscapes.png").exists()
     meta = json.loads((out / "distance" / "graph_distance.json").read_text())
@@ -211,7 +211,7 @@ def test_whole_maze_recipe_builds_checks_and_reuses_its_distance(tmp_path):
     skills = load_skills(out)  # what recipes/downstream.py and recipes/paper.py read
     assert skills.recipe == "edl_whole_maze" and skills.num_skills == final["num_skills"]
     built = (out / "distance" / "graph_distance.pt").stat().st_mtime_ns
-    run_edl(parser.parse_args([*tiny, "--out", str(out)]), "edl_whole_maze")  # rerun: the saved graph is loaded
+    run_edl(parser.parse_settings([*tiny, "--out", str(out)]), "edl_whole_maze")  # rerun: the saved graph is loaded
     assert (out / "distance" / "graph_distance.pt").stat().st_mtime_ns == built
     # explored states only in the start room, a centroid in the far corner: named before any training
     maze = get_maze("bottleneck")
@@ -220,7 +220,7 @@ def test_whole_maze_recipe_builds_checks_and_reuses_its_distance(tmp_path):
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"centroids": [[0.0, 0.0], [2.0, 2.0], [9.0, 9.0]]}))
     with pytest.raises(DisconnectedGoalError, match=r"skill 2 at \(9\.00, 9\.00\)"):
-        run_edl(parser.parse_args([*tiny, "--centroids", str(bad), "--explore", "smm", "--smm-buffer",
+        run_edl(parser.parse_settings([*tiny, "--centroids", str(bad), "--explore", "smm", "--smm-buffer",
                                    str(tmp_path / "room_states"), "--out", str(tmp_path / "bad")]), "edl_whole_maze")
     assert not (tmp_path / "bad" / "checkpoint.pt").exists()
 

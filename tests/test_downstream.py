@@ -200,7 +200,7 @@ def skills_run(tmp_path_factory):
     from edl_torchrl.pipelines.edl import run_edl
 
     out = tmp_path_factory.mktemp("skills") / "edl"
-    run_edl(edl_parser(maze="bottleneck").parse_args(
+    run_edl(edl_parser(maze="bottleneck").parse_settings(
         ["--epochs", "1", "--updates-per-epoch", "1", "--batch-episodes", "4", "--eval-rollouts", "2", "--no-progress",
          "--centroids", str(ANCHOR), "--out", str(out)]), "edl_bottleneck")
     return out
@@ -211,7 +211,7 @@ def test_downstream_recipe_end_to_end_and_bad_skills_runs(tmp_path, skills_run):
 
     tiny = [*TINY, "--no-progress"]
     out = tmp_path / "meta"
-    final = run_downstream(downstream_parser().parse_args(
+    final = run_downstream(downstream_parser().parse_settings(
         [*tiny, "--task", "bottleneck_above_room", "--skills", str(skills_run), "--out", str(out)]))
     for name in ("metrics.json", "episodes.png", "curves.png", "controller/learn.pt", "stages.json"):
         assert (out / name).exists(), name
@@ -222,7 +222,7 @@ def test_downstream_recipe_end_to_end_and_bad_skills_runs(tmp_path, skills_run):
 
     def refused(argv, match):
         with pytest.raises((ValueError, FileNotFoundError), match=match):
-            run_downstream(downstream_parser().parse_args([*tiny, "--out", str(tmp_path / "x"), *argv]))
+            run_downstream(downstream_parser().parse_settings([*tiny, "--out", str(tmp_path / "x"), *argv]))
         assert not (tmp_path / "x").exists()  # refused before anything was written
 
     refused(["--task", "bottleneck_far_corner", "--skills", str(tmp_path / "missing")], "no such run directory")
@@ -281,7 +281,7 @@ def test_fixed_centroid_skills_load_from_the_runs_own_copy(tmp_path, skills_run)
     moved = tmp_path / "layout.json"
     shutil.copy(ANCHOR, moved)
     out = tmp_path / "run"
-    run_edl(edl_parser(maze="bottleneck").parse_args(
+    run_edl(edl_parser(maze="bottleneck").parse_settings(
         ["--epochs", "1", "--updates-per-epoch", "1", "--batch-episodes", "4", "--eval-rollouts", "2", "--no-progress",
          "--centroids", str(moved), "--out", str(out)]), "edl_bottleneck")
     moved.unlink()
@@ -314,7 +314,7 @@ def test_a_skills_run_changed_since_the_controller_started_is_refused(tmp_path, 
     out = tmp_path / "meta"
     argv = [*TINY, "--epochs", "1", "--no-progress", "--logger", "none", "--task", "bottleneck_above_room",
             "--skills", str(skills), "--out", str(out)]
-    run_downstream(downstream_parser().parse_args(argv))
+    run_downstream(downstream_parser().parse_settings(argv))
     record = json.loads((out / "config.json").read_text())["inputs"]["skills"]
     assert record["kind"] == "skills" and record["recipe"] == "edl_bottleneck" and record["maze"] == "bottleneck"
     layout = json.loads((skills / "centroids.json").read_text())
@@ -322,5 +322,5 @@ def test_a_skills_run_changed_since_the_controller_started_is_refused(tmp_path, 
     (skills / "centroids.json").write_text(json.dumps(layout))
     metrics = (out / "metrics.json").read_bytes()
     with pytest.raises(RunMismatchError, match=r"skills is not the skills the run in .* started from \(sha256"):
-        run_downstream(downstream_parser().parse_args(argv))
+        run_downstream(downstream_parser().parse_settings(argv))
     assert (out / "metrics.json").read_bytes() == metrics

@@ -178,9 +178,9 @@ def test_mi_pipeline_end_to_end_tiny_budget(tmp_path, method):
     from edl_torchrl.pipelines.mi import run_mi
 
     out = tmp_path / method
-    args = mi_parser().parse_args(["--maze", "square", "--epochs", "1", "--updates-per-epoch", "2", "--batch-episodes",
+    settings = mi_parser().parse_settings(["--maze", "square", "--epochs", "1", "--updates-per-epoch", "2", "--batch-episodes",
                                    "8", "--eval-rollouts", "2", "--out", str(out), "--no-progress", "--seed", "3"])
-    final = run_mi(args, method)
+    final = run_mi(settings, method)
     for name in ("config.json", "metrics.json", "skills.png", "random_states.png", "curves.png", "learn/learn.pt"):
         assert (out / name).exists(), name
     metrics = json.loads((out / "metrics.json").read_text())

@@ -216,7 +216,7 @@ def test_recipe_writes_edl_keys_resumes_and_extends(tmp_path):
     from edl_torchrl.pipelines.metra import run_metra
 
     def main(argv):
-        return run_metra(metra_parser().parse_args(argv))
+        return run_metra(metra_parser().parse_settings(argv))
 
     flags = ["--maze", "bottleneck", "--epochs", "1", "--steps-per-epoch", "2500", "--updates-per-batch", "5",
              "--eval-rollouts", "4", "--num-skills", "3", "--out", str(tmp_path / "run"), "--no-progress"]

@@ -24,7 +24,7 @@ TINY = ["--epochs", "2", "--updates-per-epoch", "2", "--batch-episodes", "4", "-
 
 
 def edl(argv, **defaults):
-    return edl_parser(**defaults).parse_args(argv)
+    return edl_parser(**defaults).parse_settings(argv)
 
 
 def bottleneck(argv):
@@ -182,7 +182,7 @@ def test_smm_flags_and_tiny_run(tmp_path):
         with pytest.raises(SystemExit):
             smm_parser().parse_args(bad)
     out = tmp_path / "smm"
-    final = run_smm(smm_parser().parse_args(["--maze", "square", "--epochs", "1", "--steps-per-epoch", "200",
+    final = run_smm(smm_parser().parse_settings(["--maze", "square", "--epochs", "1", "--steps-per-epoch", "200",
                                              "--warmup-steps", "100", "--out", str(out), "--logger", "none",
                                              "--no-progress"]))
     for name in ("metrics.json", "states.png", "curves.png", "smm_artifact.json", "smm_modules.pt"):
@@ -263,3 +263,17 @@ def test_a_reward_with_a_trainable_model_trains_during_learn(tmp_path):
     per_epoch = _metrics(out)["per_epoch"]
     assert len(per_epoch["disc_accuracy"]) == 2 and all(0 <= a <= 1 for a in per_epoch["disc_accuracy"])
     assert (out / "reward_landscapes.png").exists()
+
+
+def test_settings_from_flags_equal_the_typed_settings_a_library_user_builds():
+    """The recipes' flags build the pipeline's typed settings; a user builds the same without argparse, and
+    ``build`` ties the stage configs' seed, progress and skill count to the run's."""
+    from edl_torchrl.options import EDLOptions, EDLSettings, RunOptions
+    from edl_torchrl.stages import DiscoverConfig, LearnConfig
+
+    flags = edl_parser(maze="bottleneck").parse_settings(["--seed", "4", "--num-skills", "12", "--epochs", "3",
+                                                          "--no-progress", "--learn-lr", "0.0002"])
+    typed = EDLSettings.build(RunOptions(seed=4, progress=False), EDLOptions(maze="bottleneck", skills=12),
+                              LearnConfig(epochs=3, lr=0.0002), DiscoverConfig())
+    assert flags == typed
+    assert (typed.learn.seed, typed.learn.progress, typed.discover.codebook_size) == (4, False, 12)

@@ -25,7 +25,7 @@ TINY = ["--epochs", "1", "--updates-per-epoch", "1", "--batch-episodes", "2", "-
 
 
 def bottleneck(argv):
-    return run_edl(edl_parser(maze="bottleneck").parse_args([*TINY, *argv]), "edl_bottleneck")
+    return run_edl(edl_parser(maze="bottleneck").parse_settings([*TINY, *argv]), "edl_bottleneck")
 
 
 def _snapshot(directory: Path) -> dict[str, bytes]:

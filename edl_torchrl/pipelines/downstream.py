@@ -1,5 +1,5 @@
 """The downstream pipeline: PPO on a sparse-reward task, over trained skills (a meta-controller) or over maze
-actions (flat PPO, the no-skills baseline). ``run_downstream(args)`` is the body of ``recipes/downstream.py``.
+actions (flat PPO, the no-skills baseline). ``run_downstream(settings)`` is the body of ``recipes/downstream.py``.
 
 Both controllers get the same budget of maze steps: an episode is ``max_calls`` skill calls of H steps, or
 ``max_calls * H`` maze steps, and every epoch collects ``updates_per_epoch * batch_episodes`` episodes.
@@ -19,7 +19,7 @@ from torchrl.envs import EnvBase, TransformedEnv
 from edl_torchrl.downstream import SkillsAsActionsEnv, Task, TaskEvaluator, TaskSuccess, get_task
 from edl_torchrl.envs import PointMazeEnv, get_maze
 from edl_torchrl.pipelines.inputs import InputError, check_device, skills_input
-from edl_torchrl.options import DownstreamOptions, RunOptions
+from edl_torchrl.options import DownstreamOptions, DownstreamSettings, RunOptions
 from edl_torchrl.pipelines.trained import TrainedSkills
 from edl_torchrl.stages import CollectorSource, LearnConfig, make_ppo_loss
 from edl_torchrl.transforms import find_skill_prior
@@ -119,19 +119,18 @@ def build_downstream(options: DownstreamOptions, config: LearnConfig, task: Task
     return DownstreamSetup(env, actor, critic, config, evaluator, make_env)
 
 
-def run_downstream(args) -> dict:
-    """The downstream recipe on parsed ``downstream_parser`` flags: check inputs, PPO with per-epoch task
+def run_downstream(settings: DownstreamSettings) -> dict:
+    """The downstream recipe with ``settings`` (``downstream_parser().parse_settings``): check inputs, PPO with per-epoch task
     success, final evaluation (with a random choice of actions as reference) and figures."""
-    from edl_torchrl.cli import build_config
     from edl_torchrl.options import run_settings
     from edl_torchrl.stages import StageRunner, learn
     from edl_torchrl.utils import make_logger
 
     torch.set_num_threads(1)
-    run, options = build_config(args, "RunOptions"), build_config(args, "DownstreamOptions")
+    run, options = settings.run, settings.options
     check_device(run.device)
     task, skills, inputs = check_downstream_inputs(options, device=run.device)
-    config = downstream_config(build_config(args, "LearnConfig", seed=run.seed, progress=run.progress), options, task)
+    config = downstream_config(settings.learn, options, task)
     name = "flat" if options.flat else Path(options.skills).name
     with StageRunner(run.out or f"runs/downstream_{task.name}_{name}_s{run.seed}", run_settings(
             "downstream", run, options, config), inputs=inputs, force_new=run.force_new) as runner:

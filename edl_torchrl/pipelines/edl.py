@@ -19,7 +19,7 @@ from edl_torchrl.eval import (EDLEvaluator, plot_curves, plot_reward_landscapes,
 from edl_torchrl.modules import make_beta_actor, make_value_critic
 from edl_torchrl.objectives.guide import GuidedPPOLoss, StuckSkillGuide
 from edl_torchrl.stages.sibling_rivalry import SR_HIDDEN_SIZES, SiblingRivalry
-from edl_torchrl.options import EDLOptions, RunOptions
+from edl_torchrl.options import EDLOptions, EDLSettings, RunOptions
 from edl_torchrl.rewards.specs import EDLRewardSpec, edl_reward_spec, make_edl_reward
 from edl_torchrl.rewards.shaping import PotentialShaping
 from edl_torchrl.stages import LearnConfig, StageRunner
@@ -308,14 +308,13 @@ def save_edl_figures(run_dir, maze, layout, rollouts, per_epoch: dict, skill_ids
         save_figure(plot_skill_epochs(panels, skill_ids=skill_ids), Path(run_dir) / "skills_by_epoch.png")
 
 
-def run_edl(args, recipe: str = "edl", default_out: str | None = None) -> dict:
-    """The EDL recipe: Explore -> Discover -> Learn -> Evaluate on parsed ``edl_parser`` flags, each stage
-    an artifact in the run directory (a re-run resumes from the last finished stage or epoch checkpoint).
-    Returns the final evaluation (also ``metrics.json["evaluation"]``)."""
+def run_edl(settings: EDLSettings, recipe: str = "edl", default_out: str | None = None) -> dict:
+    """The EDL recipe: Explore -> Discover -> Learn -> Evaluate with ``settings`` (``edl_parser`` flags build
+    them: ``parse_settings``), each stage an artifact in the run directory (a re-run resumes from the last
+    finished stage or epoch checkpoint). Returns the final evaluation (also ``metrics.json["evaluation"]``)."""
     import sys
     import time
 
-    from edl_torchrl.cli import build_config
     from edl_torchrl.envs import get_maze
     from edl_torchrl.pipelines.inputs import check_device
     from edl_torchrl.options import run_settings
@@ -323,10 +322,8 @@ def run_edl(args, recipe: str = "edl", default_out: str | None = None) -> dict:
     from edl_torchrl.utils import make_logger
 
     torch.set_num_threads(1)
-    run, options = build_config(args, "RunOptions"), build_config(args, "EDLOptions")
+    run, options, learn_config, discover_config = settings.run, settings.options, settings.learn, settings.discover
     check_device(run.device)
-    learn_config = build_config(args, "LearnConfig", seed=run.seed, progress=run.progress)
-    discover_config = build_config(args, "DiscoverConfig", codebook_size=options.skills)
     maze = get_maze(options.maze, device=run.device)
     out = run.out or default_out or f"runs/edl_{options.reward}_{maze.name}_s{run.seed}"
     inputs = check_edl_inputs(options, maze, out)

@@ -1,5 +1,5 @@
 """The METRA recipe: train METRA's skills on a maze, evaluate them as EDL's are, write the figures.
-``run_metra(args)`` is the body of ``recipes/metra.py``."""
+``run_metra(settings)`` is the body of ``recipes/metra.py``."""
 from __future__ import annotations
 
 import sys
@@ -7,11 +7,10 @@ import sys
 import torch
 from matplotlib.figure import Figure
 
-from edl_torchrl.cli import build_config
 from edl_torchrl.envs import get_maze
 from edl_torchrl.eval import plot_curves, plot_skills, save_figure
 from edl_torchrl.pipelines.inputs import check_device
-from edl_torchrl.options import run_settings
+from edl_torchrl.options import MetraSettings, run_settings
 from edl_torchrl.stages import StageRunner
 from edl_torchrl.stages.metra import MetraResult, train_metra
 from edl_torchrl.utils import make_logger
@@ -56,13 +55,12 @@ def plot_phi(result: MetraResult, maze, resolution: int = 120) -> Figure:
     return fig
 
 
-def run_metra(args) -> dict:
-    """The METRA recipe on parsed ``metra_parser`` flags: train, evaluate, ``skills.png``, ``phi.png``,
+def run_metra(settings: MetraSettings) -> dict:
+    """The METRA recipe with ``settings`` (``metra_parser().parse_settings``): train, evaluate, ``skills.png``, ``phi.png``,
     ``curves.png``, ``metra_modules.pt`` (actor, critics, phi, lambda)."""
     torch.set_num_threads(1)
-    run, options = build_config(args, "RunOptions"), build_config(args, "MetraOptions")
+    run, options, config = settings.run, settings.options, settings.metra
     check_device(run.device)
-    config = build_config(args, "MetraConfig", num_skills=options.skills)
     maze = get_maze(options.maze, device=run.device)
     name = f"metra_{config.skill_kind}"
     with StageRunner(run.out or f"runs/{name}_{maze.name}_s{run.seed}", run_settings("metra", run, options, config),

@@ -1,5 +1,5 @@
 """The MI baselines' pipeline: PPO skills rewarded by a mutual-information model trained alongside
-(docs/reference.md §4.1, §4.2). ``run_mi(args, method)`` is the body of ``recipes/reverse_mi.py`` and
+(docs/reference.md §4.1, §4.2). ``run_mi(settings, method)`` is the body of ``recipes/reverse_mi.py`` and
 ``recipes/forward_mi.py``."""
 from __future__ import annotations
 
@@ -8,12 +8,11 @@ import sys
 import torch
 from torchrl.envs import TransformedEnv
 
-from edl_torchrl.cli import build_config
 from edl_torchrl.envs import PointMazeEnv, get_maze
 from edl_torchrl.eval import plot_curves, plot_skills, plot_states, rollout_skills, save_figure
 from edl_torchrl.modules import GaussianSkillModel, SkillDiscriminator, make_beta_actor, make_value_critic
 from edl_torchrl.pipelines.inputs import check_device
-from edl_torchrl.options import MIOptions, RunOptions, run_settings
+from edl_torchrl.options import MIOptions, MISettings, RunOptions, run_settings
 from edl_torchrl.rewards import ForwardMIReward, ReverseMIReward
 from edl_torchrl.stages import LearnConfig, StageRunner, learn
 from edl_torchrl.transforms import SkillPrior
@@ -62,13 +61,12 @@ def mi_evaluation(actor, env, reward, maze, rollouts_per_skill: int, seed: int):
     return final, rollouts, start
 
 
-def run_mi(args, method: str) -> dict:
-    """The MI recipe on parsed ``mi_parser`` flags: learn (reward model on batch A, PPO on batch B), evaluate,
+def run_mi(settings: MISettings, method: str) -> dict:
+    """The MI recipe with ``settings`` (``mi_parser().parse_settings``): learn (reward model on batch A, PPO on batch B), evaluate,
     figures (``skills.png``, ``random_states.png`` of an untrained policy, ``curves.png``)."""
     torch.set_num_threads(1)
-    run, options = build_config(args, "RunOptions"), build_config(args, "MIOptions")
+    run, options, config = settings.run, settings.options, settings.learn
     check_device(run.device)
-    config = build_config(args, "LearnConfig", seed=run.seed, progress=run.progress)
     maze = get_maze(options.maze, device=run.device)
     with StageRunner(run.out or f"runs/{method}_{maze.name}_s{run.seed}", run_settings(method, run, options, config),
                      force_new=run.force_new) as runner:

@@ -1,5 +1,5 @@
 """The SMM explore stage as a recipe: train the SAC skill mixture, compare its buffer with a random
-policy's, write the figures. ``run_smm(args)`` is the body of ``recipes/smm.py``."""
+policy's, write the figures. ``run_smm(settings)`` is the body of ``recipes/smm.py``."""
 from __future__ import annotations
 
 import sys
@@ -8,11 +8,10 @@ from pathlib import Path
 import torch
 from matplotlib.figure import Figure
 
-from edl_torchrl.cli import build_config, config_values
 from edl_torchrl.envs import get_maze
 from edl_torchrl.eval import cell_coverage, plot_curves, plot_states, save_figure, skill_colors, state_entropy
 from edl_torchrl.pipelines.inputs import check_device
-from edl_torchrl.options import run_settings
+from edl_torchrl.options import SMMSettings, run_settings
 from edl_torchrl.stages import SMMConfig, StageRunner, explore_random, explore_smm
 from edl_torchrl.utils import make_logger
 
@@ -67,17 +66,18 @@ def save_smm_figures(run_dir: Path, artifact, maze, final: dict, random_states: 
     plot_states(maze, random_states, ax=right, color="gray", alpha=alpha, s=4,
                 title=f"random policy (coverage {final['random_cell_coverage']:.2f})")
     save_figure(fig, run_dir / "states.png")
-    curves = {key: [m[key] for m in artifact.metrics] for key in ("epoch", *SMM_CURVES)}
+    # epochs that end before the first update (the buffer under warmup_steps) have no losses: NaN, not a crash
+    curves = {key: [m.get(key, float("nan")) for m in artifact.metrics] for key in ("epoch", *SMM_CURVES)}
     save_figure(plot_curves(curves, keys=list(SMM_CURVES), x_key="epoch"), run_dir / "curves.png")
 
 
-def run_smm(args) -> dict:
-    """The SMM recipe on parsed ``smm_parser`` flags (unset stage flags take ``SMMConfig.for_maze``'s values)."""
+def run_smm(settings: SMMSettings) -> dict:
+    """The SMM recipe with ``settings`` (``smm_parser().parse_settings``: stage flags left unset take
+    ``SMMConfig.for_maze``'s values)."""
     torch.set_num_threads(1)
-    run, options = build_config(args, "RunOptions"), build_config(args, "SMMOptions")
+    run, options, config = settings.run, settings.options, settings.smm
     check_device(run.device)
     maze = get_maze(options.maze, device=run.device)
-    config = SMMConfig.for_maze(maze.name, **config_values(args, "SMMConfig"))
     with StageRunner(run.out or f"runs/smm_{maze.name}_s{run.seed}", run_settings("smm", run, options, config),
                      force_new=run.force_new, extendable=False) as runner:
         if runner.finished:
