@@ -10,7 +10,7 @@ if TYPE_CHECKING:
     from edl_torchrl.stages import DiscoverConfig, LearnConfig, MetraConfig, SMMConfig
 
 __all__ = ["DownstreamOptions", "DownstreamSettings", "EDLOptions", "EDLSettings", "MetraOptions", "MetraSettings",
-           "MIOptions", "MISettings", "RunOptions", "SMMOptions", "SMMSettings", "run_settings"]
+           "MIOptions", "MISettings", "PPOSettings", "RunOptions", "SMMOptions", "SMMSettings", "run_settings"]
 
 
 @dataclass
@@ -156,18 +156,25 @@ class EDLSettings:
 
 
 @dataclass(frozen=True)
-class MISettings:
-    """One run of an MI baseline (``run_mi``)."""
+class PPOSettings:
+    """One run of a pipeline whose only stage config is PPO's ``LearnConfig`` (``options`` its recipe's own)."""
 
     run: RunOptions
-    options: MIOptions
+    options: Any
     learn: LearnConfig
 
     @classmethod
-    def build(cls, run: RunOptions, options: MIOptions, learn: LearnConfig | None = None) -> "MISettings":
+    def build(cls, run: RunOptions, options: Any, learn: LearnConfig | None = None):
         from edl_torchrl.stages import LearnConfig
 
         return cls(run, options, replace(learn or LearnConfig(), seed=run.seed, progress=run.progress))
+
+
+@dataclass(frozen=True)
+class MISettings(PPOSettings):
+    """One run of an MI baseline (``run_mi``)."""
+
+    options: MIOptions
 
 
 @dataclass(frozen=True)
@@ -201,15 +208,7 @@ class SMMSettings:
 
 
 @dataclass(frozen=True)
-class DownstreamSettings:
+class DownstreamSettings(PPOSettings):
     """One downstream run (``run_downstream``): a controller over skills (or flat PPO) on a sparse task."""
 
-    run: RunOptions
     options: DownstreamOptions
-    learn: LearnConfig
-
-    @classmethod
-    def build(cls, run: RunOptions, options: DownstreamOptions, learn: LearnConfig | None = None) -> "DownstreamSettings":
-        from edl_torchrl.stages import LearnConfig
-
-        return cls(run, options, replace(learn or LearnConfig(), seed=run.seed, progress=run.progress))
