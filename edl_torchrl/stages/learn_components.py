@@ -421,21 +421,31 @@ class EpochRecorder:
         self.path = run / CHECKPOINT_FILE if run is not None else None
         self.history: list[dict[str, Any]] = []
         self.timings: dict[str, float] = {}
+        self.stored: dict[str, Any] = {}
 
     def resume(self) -> RunState:
-        """Restore the last checkpoint (targets and torch's global RNG) when there is one."""
+        """Restore the last checkpoint (targets and torch's global RNG) when there is one; what else it holds
+        (the ``extra`` of :meth:`record`) is in :attr:`stored`."""
         from edl_torchrl.utils import load_checkpoint
 
         if self.path is None or not self.resume_enabled or not self.path.exists():
             return RunState()
         state = load_checkpoint(self.path, restore_global_rng=True, **self.targets)
+        missing = [key for key in ("epoch", "env_steps", "simulated_steps", "history", "wall_time") if key not in state]
+        if missing:
+            from edl_torchrl.utils import CorruptFileError
+
+            raise CorruptFileError(f"{self.path} has no {', '.join(missing)} (an older edl_torchrl wrote it): finish the "
+                                   "run with that version, or start it again with --force-new")
+        self.stored = dict(state)
         self.history = list(state["history"])
         return RunState(epoch=state["epoch"], env_steps=state["env_steps"], simulated_steps=state["simulated_steps"],
                         wall_offset=state["wall_time"], first_collection=False)
 
     def record(self, metrics: dict[str, Any], eval_metrics: Mapping[str, Any], timings: Mapping[str, float],
-               state: RunState, last_epoch: bool, wall_time: float) -> None:
-        """Append the epoch's metrics; log them, rewrite ``metrics.json`` and checkpoint (if a run dir)."""
+               state: RunState, last_epoch: bool, wall_time: float, extra: Mapping[str, Any] | None = None) -> None:
+        """Append the epoch's metrics; log them, rewrite ``metrics.json`` and checkpoint (if a run dir), with
+        ``extra`` (plain values a stage needs to resume, e.g. a replay buffer's size) in the checkpoint."""
         from edl_torchrl.utils import log_scalars, save_checkpoint
 
         self.history.append(metrics)
@@ -450,7 +460,7 @@ class EpochRecorder:
         if self.checkpoint_every and (state.epoch % self.checkpoint_every == 0 or last_epoch):
             save_checkpoint(self.path, epoch=state.epoch, env_steps=state.env_steps,
                             simulated_steps=state.simulated_steps, history=self.history, wall_time=wall_time,
-                            **self.targets)
+                            **dict(extra or {}), **self.targets)
 
 
 def epoch_means(sums: Mapping[str, Any], updates: int) -> dict[str, float]:

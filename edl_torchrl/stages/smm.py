@@ -23,7 +23,7 @@ from tensordict import TensorDict
 from edl_torchrl.objectives.smm import ACTOR_Q
 from edl_torchrl.optim import ADAM_FORMS, make_adam
 from edl_torchrl.stages.exploration import load_states, save_states
-from edl_torchrl.utils.checkpoint import CHECKPOINT_FILE
+from edl_torchrl.stages.learn_components import EpochRecorder
 
 __all__ = ["SMMArtifact", "SMMConfig", "SMMLearner", "SMM_STORED_KEYS", "compile_joint_loss", "explore_smm",
            "make_smm_replay_buffer"]
@@ -521,7 +521,7 @@ class SMMRun:
     """One SMM run: the learner, the replay buffers, the artifact being built, and the resume state."""
 
     def __init__(self, maze, config: SMMConfig, run_dir, device: torch.device, seed: int, resume: bool) -> None:
-        from edl_torchrl.utils import RunDir, load_checkpoint
+        from edl_torchrl.utils import RunDir
 
         self.maze, self.config, self.device, self.seed = maze, config, device, seed
         self.run = RunDir(run_dir) if run_dir is not None else None
@@ -531,15 +531,17 @@ class SMMRun:
         self.artifact.actor = self.learner.actor
         self.artifact.discriminator, self.artifact.density = self.learner.discriminator, self.learner.density
         self.start_epoch, self.env_seed = 0, seed
-        self.checkpoint = self.run / CHECKPOINT_FILE if self.run is not None else None
-        if resume and self.checkpoint is not None and self.checkpoint.exists():
-            stored = load_checkpoint(self.checkpoint, learner=self.learner, **self.learner.optimizers,
-                                     restore_global_rng=True)
-            self.start_epoch = int(stored["epoch"])
+        # the shared per-epoch bookkeeping: history, logging, metrics.json, checkpoint (with the buffer's size
+        # and the snapshots' paths; the buffer itself is saved beside it)
+        self.recorder = EpochRecorder(self.run, {"learner": self.learner, **self.learner.optimizers}, resume=resume)
+        self.state = self.recorder.resume()
+        if self.state.epoch:
+            self.start_epoch = self.state.epoch
+            stored = self.recorder.stored
             self.replay.extend(load_states(self.run / "replay_buffer", device)[: int(stored["buffer_size"])])
-            self.artifact.metrics = list(stored["metrics"])
             self.artifact.snapshots = {int(e): self.run / p for e, p in stored["snapshots"].items()}
             self.env_seed = seed + 1000 * self.start_epoch  # fresh episodes after a resume, still deterministic
+        self.artifact.metrics = self.recorder.history
         if self.run is not None and self.start_epoch == 0:
             self.run.save_config({**self.run.read_config(), "smm": dataclasses.asdict(config)})
 
@@ -560,6 +562,7 @@ class SMMRun:
         if remaining <= 0:
             bar.close()
             return
+        self.recorder.logger = logger
         timer, epoch, epoch_start = SectionTimer(), self.start_epoch, time.perf_counter()
         collector = Collector(_make_smm_env(self.maze, config, self.device, self.env_seed), self.learner.actor,
                               frames_per_batch=config.num_envs, total_frames=remaining, device=self.device,
@@ -601,29 +604,26 @@ class SMMRun:
                 self.epoch = epoch
 
     def end_epoch(self, epoch: int, env_steps: int, seconds: float, timer, logger) -> dict[str, float]:
-        """Metrics of the buffer, state snapshots every ``save_states_every`` epochs, metrics.json, checkpoint."""
+        """Metrics of the buffer, state snapshots every ``save_states_every`` epochs, then the recorder's
+        logging, metrics.json and checkpoint (the replay buffer saved just before it)."""
         from edl_torchrl.eval.metrics import cell_coverage, max_state_entropy, state_entropy
-        from edl_torchrl.utils import log_scalars, save_checkpoint
 
         config, storage, size = self.config, self.replay.storage, len(self.replay)
         metrics = _epoch_metrics(self.learner, storage, size, self.maze, cell_coverage, state_entropy, max_state_entropy)
+        timings = timer.reset()
         metrics.update(epoch=epoch, env_steps=env_steps, epoch_time=seconds)
-        metrics.update({f"time_{k}": v for k, v in timer.reset().items()})
-        self.artifact.metrics.append(metrics)
+        metrics.update({f"time_{k}": v for k, v in timings.items()})
         if epoch % config.save_states_every == 0 or epoch == config.epochs:
             states = _buffer_states(storage[:size])
             self.artifact.snapshots[epoch] = (save_states(states, self.run / "states" / f"epoch_{epoch:04d}")
                                               if self.run is not None else states)
         if self.run is not None:
-            # the whole per-epoch lists (a resumed run rewrites them from its checkpoint)
-            self.run.update_metrics({"per_epoch": {key: [m.get(key) for m in self.artifact.metrics]
-                                                   for key in self.artifact.metrics[-1]}})
             save_states(storage[:size], self.run / "replay_buffer")
-            save_checkpoint(self.checkpoint, learner=self.learner, **self.learner.optimizers, epoch=epoch,
-                            metrics=self.artifact.metrics,
-                            buffer_size=size, snapshots={str(e): str(Path(p).relative_to(self.run.path))
-                                                         for e, p in self.artifact.snapshots.items()})
-        log_scalars(logger, metrics, step=env_steps, prefix="train/")
+        self.state.epoch, self.state.env_steps, self.state.simulated_steps = epoch, env_steps, env_steps
+        snapshots = ({str(e): str(Path(p).relative_to(self.run.path)) for e, p in self.artifact.snapshots.items()}
+                     if self.run is not None else {})
+        self.recorder.record(metrics, {}, timings, self.state, epoch == config.epochs,
+                             wall_time=sum(m["epoch_time"] for m in self.recorder.history) + seconds, extra={"buffer_size": size, "snapshots": snapshots})
         return metrics
 
     def finish(self) -> SMMArtifact:
