@@ -14,20 +14,27 @@ def test_ci_runs_the_readme_test_command_verbatim() -> None:
     assert ci_command[0] in readme.splitlines(), "README's test command differs from .ci/run"
 
 
-def test_readme_runs_the_main_recipe() -> None:
+def test_readme_runs_the_main_recipe(monkeypatch) -> None:
     """The README's first command installs the package and runs the main job with its defaults, which are
     EDL+SR on the bottleneck maze at the paper's budget, written where the README says."""
-    from edl_torchrl.cli import recipe_parser
+    import importlib.util
 
     readme = (ROOT / "README.md").read_text()
     commands = [line for line in readme.splitlines() if line.startswith("python3 -m venv .venv")]
     assert commands[0] == ("python3 -m venv .venv && . .venv/bin/activate && pip install -q -c constraints.txt -e . "
                            "&& python recipes/edl_bottleneck.py")
-    defaults = recipe_parser("edl_bottleneck").parse_args([])
-    assert (defaults.maze, defaults.reward, defaults.explore) == ("bottleneck", "sr", "oracle")
-    assert (defaults.epochs, defaults.updates_per_epoch, defaults.batch_episodes) == (50, 50, 50)
+    spec = importlib.util.spec_from_file_location("edl_bottleneck_recipe", ROOT / "recipes" / "edl_bottleneck.py")
+    recipe = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(recipe)
+    calls = []
+    monkeypatch.setattr(recipe, "run_edl", lambda settings, **where: calls.append((settings, where)))
+    recipe.main([])  # what `python recipes/edl_bottleneck.py` hands the pipeline
+    (settings, where), = calls
+    assert (settings.options.maze, settings.options.reward, settings.options.explore) == ("bottleneck", "sr", "oracle")
+    assert (settings.learn.epochs, settings.learn.updates_per_epoch, settings.learn.num_envs) == (50, 50, 50)
+    assert settings.discover.num_iterations == 50_000 and settings.discover.codebook_size == 10
+    assert where == {"recipe": "edl_bottleneck", "default_out": "runs/edl_bottleneck_s0"}
     assert "runs/edl_bottleneck_s0" in readme
-    assert 'default_out=f"runs/edl_bottleneck_s{args.seed}"' in (ROOT / "recipes" / "edl_bottleneck.py").read_text()
 
 
 def test_readme_library_example_runs(tmp_path) -> None:
