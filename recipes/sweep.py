@@ -16,7 +16,8 @@ the sweep is summarised as by ``summarize``; Ctrl-C stops the trials, says how m
 (no summary).
 
 ``summarize``: ``summary.md`` (every final metric, and per-epoch metrics at ``--epochs``, as mean [95 %
-bootstrap CI] (n) per setting, differences from the first setting, per-skill means), ``summary.csv``,
+bootstrap CI] (n) per setting, differences from the first setting, per-skill means, and per seed when the
+recipe evaluates goals: live skills, the first epoch all reach, the last epoch's count), ``summary.csv``,
 ``curves.png`` (per-epoch curves with CI bands) and ``skills.png`` (per-skill heat maps, mean over seeds) in
 the sweep directory; several directories are summarised side by side into ``--out``.
 """

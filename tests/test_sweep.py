@@ -211,3 +211,22 @@ def test_ctrl_c_on_a_sweep_says_so_and_exits_non_zero(tmp_path, monkeypatch, cap
     err = capsys.readouterr()
     assert "sweep: interrupted with 2 of 2 trials unfinished (seed=0; seed=1); rerun the same command" in err.err
     assert "summary" not in err.out and not (tmp_path / "s" / "summary.md").exists()
+
+
+def test_a_summary_lists_each_seed_s_skills_reaching_their_goals(tmp_path):
+    """Per seed: live skills (the evaluated ones), the first epoch all reach, the last epoch's count, and how
+    often the window fell short; a seed whose skills never all reach says so."""
+    spec = SweepSpec("edl_whole_maze", seeds=(0, 1), extra=("--epochs", "3"))
+    (tmp_path / "s").mkdir()
+    (tmp_path / "s" / "sweep.json").write_text(json.dumps(spec.to_json()))
+    curves = {0: ([1, 3, 3], [[0.0] * 3, [1.0] * 3, [1.0] * 3]),       # 3 live skills, all reach from epoch 2
+              1: ([1, 1, 2], [[0.9, 0.0, 0.0, 0.0]] * 3)}              # 4 live skills, never all
+    for trial in plan_trials(spec, tmp_path / "s"):
+        reaching, success = curves[trial.seed]
+        trial.run_dir.mkdir(parents=True)
+        (trial.run_dir / "metrics.json").write_text(json.dumps({"per_epoch": {
+            "skills_reaching_goal": reaching, "skill_goal_success": success, "cell_coverage": [0.5, 0.6, 0.7]}}))
+        (trial.run_dir / DONE_FILE).write_text("{}")
+    summary = summarize_sweep(tmp_path / "s", window=(2, 3)).read_text()
+    assert "| default | 0 | 3 | 2 | 3/3 | 0 (3) | 0.700 (0.600) |" in summary
+    assert "| default | 1 | 4 | never | 2/4 | 2 (1) | 0.700 (0.600) |" in summary

@@ -276,11 +276,49 @@ def _summary_lines(settings: list[SettingResults], epochs: Sequence[int], headin
                      for d in by_seed[1:]]
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
         lines += _paired_lines(settings, rows)
+    lines += _per_seed_lines(settings, window)
     skill_lines = _per_skill_rows(settings, epochs)
     if skill_lines:
         lines += ["", "Per skill, mean over seeds (skill order as in the recipe's lists):", "",
                   "| metric | epoch | setting | n | per skill |", "|---|---|---|---|---|", *skill_lines]
     return lines, table
+
+
+def _per_seed_row(curve: dict[str, list], window: tuple[int, int] | None) -> list[str] | None:
+    """One seed's row: its live skills, the first epoch all of them reached their goals, how many reach at
+    its last epoch, and (with ``window``) in how many epochs of it fewer reached and the fewest; its coverage
+    at the last epoch and its lowest in the window. None when the recipe records no per-skill goal success."""
+    reaching, per_skill, coverage = (curve.get(k) or [] for k in ("skills_reaching_goal", "skill_goal_success",
+                                                                   "cell_coverage"))
+    if not reaching or len(per_skill) != len(reaching) or not isinstance(per_skill[-1], list):
+        return None
+    live = len(per_skill[-1])  # the evaluator lists the skills it evaluates: the dead codes are left out
+    first = next((epoch for epoch, n in enumerate(reaching, 1) if n == live), None)
+    row = [str(live), str(first) if first else "never", f"{reaching[-1]:g}/{live}"]
+    if window is not None:
+        held = reaching[window[0] - 1:window[1]]
+        row.append(f"{sum(1 for n in held if n < live)} ({min(held):g})" if len(held) == window[1] - window[0] + 1
+                   else "—")
+    if coverage:
+        row.append(f"{coverage[-1]:.3f}" + (f" ({min(coverage[window[0] - 1:window[1]]):.3f})"
+                                            if window is not None and len(coverage) >= window[1] else ""))
+    return row
+
+
+def _per_seed_lines(settings: list[SettingResults], window: tuple[int, int] | None) -> list[str]:
+    """A table of every seed of every setting (:func:`_per_seed_row`), for recipes that evaluate goals."""
+    rows = [(s.label, seed, _per_seed_row(curve, window)) for s in settings for seed, curve in zip(s.seeds, s.curves)]
+    rows = [r for r in rows if r[2] is not None]
+    if not rows:
+        return []
+    span = f"epochs {window[0]}–{window[1]}" if window else ""
+    head = ["setting", "seed", "live skills", "all first reach at epoch", "at the last epoch"]
+    head += [f"{span} short of all (fewest)"] if window else []
+    head += [f"cell coverage at the last epoch{f' (lowest in {span})' if window else ''}"]
+    width = max(len(r[2]) for r in rows)
+    return ["", "Per seed (of its live skills; a skill reaches when most of its rollouts end at its goal):", "",
+            "| " + " | ".join(head[:width + 2]) + " |", "|" + "---|" * (width + 2),
+            *[f"| {label} | {seed} | " + " | ".join(row) + " |" for label, seed, row in rows]]
 
 
 def _fmt_difference(d: float, low: float, high: float, n: int | None = None) -> str:
