@@ -42,22 +42,21 @@ def pinned_dependencies(root: Path = PROJECT_ROOT, extras: Sequence[str] = ("swe
     wanted = list(project.get("dependencies", []))
     for extra in extras:
         wanted += project.get("optional-dependencies", {}).get(extra, [])
-    pins = {}
+    pins = {}  # name -> pinned version
     constraints = root / "constraints.txt"
     if constraints.exists():
         for line in constraints.read_text().splitlines():
             line = line.split("#", 1)[0].strip()
             if "==" in line:
-                pins[_requirement_name(line)] = line
+                pins[_requirement_name(line)] = line.split("==", 1)[1].strip()
     pinned = []
     for requirement in wanted:
         name = _requirement_name(requirement)
-        extra = re.match(r"^[\w.-]+(\[[^\]]*\])", requirement.strip())
-        choice = pins.get(name, requirement)
-        if extra and choice is not requirement:  # keep ray[tune]'s extras on the pinned version
-            choice = choice.replace(choice.split("==")[0], choice.split("==")[0] + extra.group(1), 1)
-        if choice not in pinned:
-            pinned.append(choice)
+        if name in pins:  # the pinned version, keeping the requirement's extras (ray[tune])
+            base, extras = re.match(r"^\s*([\w.-]+)(\[[^\]]*\])?", requirement).groups()
+            requirement = f"{base}{extras or ''}=={pins[name]}"
+        if requirement not in pinned:
+            pinned.append(requirement)
     return pinned
 
 
