@@ -53,8 +53,8 @@ def pinned_dependencies(root: Path = PROJECT_ROOT, extras: Sequence[str] = ("swe
     for requirement in wanted:
         name = _requirement_name(requirement)
         if name in pins:  # the pinned version, keeping the requirement's extras (ray[tune])
-            base, extras = re.match(r"^\s*([\w.-]+)(\[[^\]]*\])?", requirement).groups()
-            requirement = f"{base}{extras or ''}=={pins[name]}"
+            base, extra_names = re.match(r"^\s*([\w.-]+)(\[[^\]]*\])?", requirement).groups()
+            requirement = f"{base}{extra_names or ''}=={pins[name]}"
         if requirement not in pinned:
             pinned.append(requirement)
     return pinned
