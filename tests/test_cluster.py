@@ -244,3 +244,46 @@ def test_a_sweep_on_a_worker_without_the_checkout_or_out_survives_losing_that_wo
         assert per_epoch["epoch"] == list(range(1, EPOCHS + 1))
         assert per_epoch["epoch_time"][0] == before[key][0]  # epoch 1 was not trained again
         assert (run / "trial.log").read_text().count("\n$ ") == 2
+
+
+def _recipe_pids(cwd: Path) -> list[int]:
+    """Recipe processes (``recipes/*.py``) running with ``cwd`` as their working directory."""
+    pids = []
+    for entry in Path("/proc").iterdir():
+        try:
+            if (entry.name.isdigit() and b"/recipes/" in (entry / "cmdline").read_bytes()
+                    and b"sweep.py" not in (entry / "cmdline").read_bytes() and Path(os.readlink(entry / "cwd")) == cwd):
+                pids.append(int(entry.name))
+        except OSError:
+            continue
+    return pids
+
+
+def test_retries_restart_a_failed_trial_from_storage_in_the_same_run(tmp_path):
+    """``--retries 1``: a trial whose recipe dies mid-run is restarted by Ray Tune in the same sweep, and it
+    resumes from the storage copy (its first epoch is not trained again)."""
+    if sys.platform != "linux":
+        pytest.skip("finds the recipe process through /proc")
+    out, storage = tmp_path / "out", tmp_path / "storage"
+    command = [sys.executable, str(SWEEP), "run", "reverse_mi", "--seeds", "0", "--out", str(out), "--storage",
+               str(storage), "--retries", "1", "--sync-period", "1", "--", *TINY]
+    driver = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path,
+                              start_new_session=True)
+    try:
+        deadline = time.time() + 240
+        while len(_stored_epochs(storage / out.name, "default/seed_0")) < 2 and time.time() < deadline:
+            assert driver.poll() is None, driver.stdout.read()
+            time.sleep(0.2)
+        before = _stored_epochs(storage / out.name, "default/seed_0")
+        assert 2 <= len(before) < EPOCHS, before
+        for pid in _recipe_pids(tmp_path):
+            os.kill(pid, signal.SIGKILL)
+        output = driver.communicate(timeout=300)[0]
+    finally:
+        if driver.poll() is None:
+            os.killpg(driver.pid, signal.SIGKILL)
+    assert driver.returncode == 0, output
+    done = json.loads((out / "default" / "seed_0" / "trial_done.json").read_text())
+    assert done["resumed_from"].endswith("default/seed_0")
+    per_epoch = json.loads((out / "default" / "seed_0" / "metrics.json").read_text())["per_epoch"]
+    assert per_epoch["epoch"] == list(range(1, EPOCHS + 1)) and per_epoch["epoch_time"][0] == before[0]
