@@ -603,8 +603,10 @@ def run_main(main: Callable[[], Any], argv: Sequence[str] | None = None) -> None
     except KeyboardInterrupt as err:
         if debug:
             raise
-        where = f" {err}" if str(err) else ""
-        print(f"{prog}: interrupted{where}; rerun the same command to resume", file=sys.stderr)
+        message = str(err)
+        if not message.startswith("interrupted"):  # a sweep's own message says it all already
+            message = f"interrupted{' ' + message if message else ''}; rerun the same command to resume"
+        print(f"{prog}: {message}", file=sys.stderr)
         sys.exit(130)
     except RefusedError as err:
         if debug:

@@ -230,3 +230,19 @@ def test_a_summary_lists_each_seed_s_skills_reaching_their_goals(tmp_path):
     summary = summarize_sweep(tmp_path / "s", window=(2, 3)).read_text()
     assert "| default | 0 | 3 | 2 | 3/3 | 0 (3) | 0.700 (0.600) |" in summary
     assert "| default | 1 | 4 | never | 2/4 | 2 (1) | 0.700 (0.600) |" in summary
+
+
+def test_ctrl_c_on_a_command_running_sweeps_prints_the_sweep_s_line_once(capsys):
+    """``recipes/paper.py`` and ``recipes/downstream_study.py`` run sweeps under ``run_main``: an interrupted sweep's
+    line is printed as it is, not wrapped in a second "interrupted ...; rerun" (exit status 130)."""
+    from edl_torchrl.cli import run_main
+    from edl_torchrl.studies.sweep import SweepInterrupted
+
+    def main():
+        raise SweepInterrupted("interrupted with 1 of 2 trials unfinished (seed=0); rerun the same command to resume")
+
+    with pytest.raises(SystemExit) as exit_:
+        run_main(main, argv=[])
+    err = capsys.readouterr().err.strip()
+    assert exit_.value.code == 130 and err.endswith(": interrupted with 1 of 2 trials unfinished (seed=0); rerun the "
+                                                    "same command to resume") and err.count("rerun") == 1
