@@ -19,6 +19,7 @@ synced checkpoint, on whichever node Ray gives it.
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import itertools
@@ -286,23 +287,22 @@ def _ray_trial(config: dict) -> None:
     script = RECIPES_DIR / trial["recipe_file"]
     cwd = trial["cwd"] or str(PROJECT_ROOT)
     record = {"node": ray.get_runtime_context().get_node_id(), "code": str(PROJECT_ROOT)}
+    mirror, storage = contextlib.nullcontext(), None
     if trial["storage"] is None:
         run_dir = Path(trial["run_dir"])
-        seconds = run_trial_process(script, [*trial["argv"], "--out", str(run_dir)], run_dir, cwd=cwd, record=record)
     else:
         storage = SweepStorage(trial["storage"])
         run_dir = Path(tune.get_context().get_trial_dir()) / "run"
         if storage.pull(trial["key"], run_dir):
             record["resumed_from"] = storage.path(trial["key"])
-        with Mirror(storage, trial["key"], run_dir, urgent=(CHECKPOINT_FILE, RunDir.STAGES),
-                    period=trial["sync_period"]):
-            seconds = run_trial_process(script, [*trial["argv"], "--out", str(run_dir)], run_dir, cwd=cwd,
-                                        record=record)
-        scalars = _final_scalars(run_dir)
+        mirror = Mirror(storage, trial["key"], run_dir, urgent=(CHECKPOINT_FILE, RunDir.STAGES),
+                        period=trial["sync_period"])
+    with mirror:
+        seconds = run_trial_process(script, [*trial["argv"], "--out", str(run_dir)], run_dir, cwd=cwd, record=record)
+    scalars = _final_scalars(run_dir)
+    if storage is not None:
         shutil.rmtree(run_dir, ignore_errors=True)  # all of it is in storage: the node's disk is not its home
-        tune.report({"trial_seconds": seconds, **scalars})
-        return
-    tune.report({"trial_seconds": seconds, **_final_scalars(run_dir)})
+    tune.report({"trial_seconds": seconds, **scalars})
 
 
 def _trial_dirname(trial) -> str:
@@ -493,8 +493,9 @@ def _open_storage(cluster: ClusterOptions, spec: SweepSpec, out: Path) -> SweepS
         stored = storage.read_text(SPEC_FILE)
     except (OSError, ValueError) as err:
         raise SweepError(f"cannot read the storage {uri}: {str(err).splitlines()[0]}") from None
-    if stored is not None and json.loads(stored) and SweepSpec.from_json(json.loads(stored)).identity() != spec.identity():
-        raise SweepError(f"the storage {uri} holds another sweep ({json.loads(stored)}); use another --out or --storage")
+    record = json.loads(stored) if stored else None
+    if record and SweepSpec.from_json(record).identity() != spec.identity():
+        raise SweepError(f"the storage {uri} holds another sweep ({record}); use another --out or --storage")
     return storage
 
 
