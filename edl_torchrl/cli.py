@@ -5,7 +5,8 @@ Every flag is one entry of :data:`FLAGS`: a field of a config dataclass (``Learn
 ``SMMOptions``), its flag name and its help. Every other field of a stage config gets a generated flag
 ``--<config>-<field>`` (:func:`field_flags`: ``--learn-entropy-coeff``, ``--discover-beta``, ``--smm-tau``,
 ``--metra-dual-lr``), its help read from the field's documentation, unset unless given; so any setting can be
-swept (``recipes/sweep.py run edl --grid learn-lr=1e-4,3e-4``). Types and defaults come from the dataclass, so a flag
+swept (``recipes/sweep.py run edl --grid learn-lr=1e-4,3e-4``); a hand-named flag of a stage config answers to
+that systematic name too (``--batch-episodes`` is also ``--learn-num-envs``, :func:`flag_names`). Types and defaults come from the dataclass, so a flag
 means the same thing (same field, same default) in every recipe that has it; :func:`build_config`
 turns parsed flags back into the dataclasses. The sweep tool checks a trial's flags with the same
 parsers (:func:`check_args`) before any trial starts.
@@ -271,9 +272,27 @@ def _field_type(cls: type, field: str) -> type:
     return args[0] if args and hint not in (int, float, str, bool) else hint
 
 
+def field_flag_name(config: str, field: str) -> str | None:
+    """The systematic name ``--<prefix>-<field>`` of a stage config's field (None outside the stage configs)."""
+    prefix = FIELD_FLAG_PREFIX.get(config)
+    return None if prefix is None else f"--{prefix}-{field.replace('_', '-')}"
+
+
+def flag_names(flag: Flag) -> list[str]:
+    """The option strings of a hand-named flag: its name, and for a stage config's field its systematic
+    ``--<prefix>-<field>`` too (``--batch-episodes`` is also ``--learn-num-envs``), so every field answers to
+    its own name in the recipes and in ``--grid``. A switch that sets its field to False (``--shared-policy``)
+    or to something else than the field's type (``--paper-networks``) keeps its one name: the field's name
+    would read the other way round."""
+    systematic = field_flag_name(flag.config, flag.field)
+    if systematic is None or systematic == flag.name or flag.switch is False or flag.field == "hidden":
+        return [flag.name]
+    return [flag.name, systematic]
+
+
 def _add(parser: argparse.ArgumentParser, flag: Flag, cls: type, default: Any) -> None:
     if flag.switch is not None:
-        parser.add_argument(flag.name, dest=flag.dest, action="store_true", help=flag.help_text)
+        parser.add_argument(*flag_names(flag), dest=flag.dest, action="store_true", help=flag.help_text)
         return
     kind = _field_type(cls, flag.field)
     kwargs: dict[str, Any] = {"dest": flag.dest, "default": default, "help": f"{flag.help_text} (default: {default})"}
@@ -281,7 +300,7 @@ def _add(parser: argparse.ArgumentParser, flag: Flag, cls: type, default: Any) -
         kwargs["type"] = kind
     if flag.choices is not None:
         kwargs["choices"] = list(flag.choices())
-    parser.add_argument(flag.name, **kwargs)
+    parser.add_argument(*flag_names(flag), **kwargs)
 
 
 #: Stage configs whose every other field gets a generated flag ``--<prefix>-<field>`` (``--learn-entropy-coeff``).
@@ -335,8 +354,7 @@ def field_flags(config: str) -> list[Flag]:
     for f in dataclasses.fields(cls):
         if f.name in covered or (config, f.name) in NOT_FLAGS or _flag_kind(cls, f.name) is None:
             continue
-        name = f"--{FIELD_FLAG_PREFIX[config]}-{f.name.replace('_', '-')}"
-        flags.append(Flag(config, f.name, name, docs.get(f.name) or f"{config}.{f.name}"))
+        flags.append(Flag(config, f.name, field_flag_name(config, f.name), docs.get(f.name) or f"{config}.{f.name}"))
     return flags
 
 

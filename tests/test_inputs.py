@@ -8,7 +8,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from edl_torchrl.cli import FLAGS, RECIPES, recipe_parser
+from edl_torchrl.cli import FLAGS, RECIPES, RecipeArgumentError, recipe_parser
 from edl_torchrl.envs import PointMazeEnv, get_maze
 from edl_torchrl.eval import plot_skills, skill_colors
 from edl_torchrl.stages import load_states, save_states
@@ -106,6 +106,22 @@ def test_every_stage_config_field_has_a_flag():
     assert build_config(untouched, "LearnConfig") == LearnConfig()
     assert build_config(untouched, "DiscoverConfig") == DiscoverConfig()
     assert "transitions in the buffer before the first update" in " ".join(recipe_parser("metra").format_help().split())
+
+
+def test_a_hand_named_flag_also_answers_to_its_fields_name():
+    """``--batch-episodes`` sets ``LearnConfig.num_envs``, so ``--learn-num-envs`` does too (and the sweep grid
+    takes either); a switch that sets its field to False keeps its one name."""
+    from edl_torchrl.cli import build_config, check_args
+
+    by_hand = check_args("edl", ["--batch-episodes", "7", "--vqvae-iterations", "30", "--compile-ppo"])
+    by_field = check_args("edl", ["--learn-num-envs", "7", "--discover-num-iterations", "30", "--learn-compile"])
+    for config in ("LearnConfig", "DiscoverConfig"):
+        assert build_config(by_hand, config) == build_config(by_field, config)
+    assert build_config(by_field, "LearnConfig").num_envs == 7 and build_config(by_field, "LearnConfig").compile
+    smm = check_args("smm", ["--smm-num-envs", "4", "--smm-epochs", "2"])
+    assert (build_config(smm, "SMMConfig").num_envs, build_config(smm, "SMMConfig").epochs) == (4, 2)
+    with pytest.raises(RecipeArgumentError):
+        check_args("smm", ["--smm-separate-policies"])  # would read the wrong way round: only --shared-policy
 
 
 def test_a_sweep_grid_takes_a_generated_flag(tmp_path):
