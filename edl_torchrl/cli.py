@@ -151,13 +151,17 @@ FLAGS: list[Flag] = [
        "kmeans (goals from k-means, random skill vectors); the registry is edl_torchrl.stages.layouts",
        _choices("edl_torchrl.stages.layouts", "DISCOVERY_METHODS")),
     _F("EDLOptions", "distance", "--distance", "the distance of sr's terminal term, its inclusion rule and "
-       "--shaping: euclidean (the original) or graph (shortest paths through the explored states, one env step "
-       "per edge: it goes around walls)", lambda: ("euclidean", "graph")),
+       "--shaping: euclidean (the original), graph (shortest paths through the explored states, one env step "
+       "per edge: it goes around walls) or temporal (||phi(s) - phi(s')|| with phi trained on explored "
+       "transitions under METRA's step constraint: no graph; it cannot see walls of zero thickness)",
+       lambda: ("euclidean", "graph", "temporal")),
     _F("EDLOptions", "shaping", "--shaping", "weight of potential-based shaping r + w (d(s, c_z) - d(s', c_z)) "
        "with --distance (0 = off, the original)", minimum=0),
     _F("EDLOptions", "graph_nodes", "--graph-nodes", "explored states kept as nodes of --distance graph "
-       "(farthest-point sampled)", minimum=2),
-    _F("EDLOptions", "max_goal_shift", "--max-goal-shift", "--distance graph: a centroid that no explored state "
+       "(farthest-point sampled; --distance temporal checks goals against them)", minimum=2),
+    _F("EDLOptions", "temporal_updates", "--temporal-updates", "--distance temporal: Adam steps training phi",
+       minimum=1),
+    _F("EDLOptions", "max_goal_shift", "--max-goal-shift", "--distance graph or temporal: a centroid that no explored state "
        "reaches in one step (decoded inside a wall) moves onto its nearest explored state when it is at most this "
        "far, and is refused before training otherwise (0 = refuse every such centroid)", minimum=0),
     _F("EDLOptions", "start_curriculum", "--start-curriculum", "share of sr's training pairs that start on their "
@@ -498,8 +502,10 @@ def edl_parser(description: str | None = None, **defaults: Any) -> RecipeArgumen
     p.add_check(_check_region)
     p.add_check(lambda a: "--prior-region applies to explored states; --centroids gives the goals itself"
                 if a.prior_region and a.centroids else None)
-    p.add_check(lambda a: "--distance graph changes --reward sr's distances or --shaping's potential: use one"
-                if a.distance == "graph" and a.reward != "sr" and not a.shaping else None)
+    p.add_check(lambda a: f"--distance {a.distance} changes --reward sr's distances or --shaping's potential: use one"
+                if a.distance != "euclidean" and a.reward != "sr" and not a.shaping else None)
+    p.add_check(lambda a: "--temporal-updates applies to --distance temporal"
+                if a.temporal_updates != 16000 and a.distance != "temporal" else None)
     p.add_check(lambda a: "--start-curriculum needs --reward sr and --distance graph (its paths)"
                 if a.start_curriculum and (a.reward != "sr" or a.distance != "graph") else None)
     p.add_check(lambda a: "--start-curriculum is a share: it must lie in [0, 1]" if a.start_curriculum > 1 else None)

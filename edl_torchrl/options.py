@@ -50,6 +50,7 @@ class EDLOptions:
     distance: str = "euclidean"
     shaping: float = 0.0
     graph_nodes: int = 1024
+    temporal_updates: int = 16000
     max_goal_shift: float = 0.5
     start_curriculum: float = 0.0
     guide: float = 0.0

@@ -15,7 +15,9 @@ added between Discover and Learn:
 3. Distance (``--distance graph``): a graph over ``--graph-nodes`` of the explored states whose edges are
    single unobstructed env steps, with all shortest paths (``distance/``, ``distance_landscapes.png``).
    Nothing reads the maze's walls: edges are tested with the simulator's step. A skill whose centroid the
-   graph does not connect to the start is named, with its position, before training;
+   graph does not connect to the start is named, with its position, before training. ``--distance temporal``
+   learns one instead, ``||phi(s) - phi(s')||`` with phi trained on explored transitions under METRA's step
+   constraint: no graph, but blind to walls of zero thickness such as the bottleneck's (see the results);
 4. Learn: PPO on EDL + Sibling Rivalry whose terminal term ``min(0, d(s_T, ag) - d(s_T, g))`` and inclusion
    rule use the graph distance, plus potential-based shaping ``--shaping w``: ``w (d(s, c_z) - d(s', c_z))``;
    PPO weighs each sample by at most ``--max-importance-ratio`` (3) times its advantage, so that one update

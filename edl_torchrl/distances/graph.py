@@ -26,7 +26,8 @@ from torch import Tensor, nn
 
 from edl_torchrl.envs.maze import Maze
 
-__all__ = ["DisconnectedGoalError", "ExploredGraphDistance", "farthest_point_sample", "states_fingerprint"]
+__all__ = ["DisconnectedGoalError", "ExploredGraphDistance", "anchor_nodes", "check_provenance",
+           "farthest_point_sample", "move_unseen_goals", "states_fingerprint"]
 
 #: An edge's straight step must land within this of the other node (float32 positions up to ~10).
 STEP_TOLERANCE = 1e-4
@@ -64,6 +65,48 @@ def one_step_reach(maze: Maze, src: Tensor, dst: Tensor, step_limit: float) -> T
     within = delta.abs().amax(dim=-1) < step_limit
     moved = maze.move(src, torch.where(within.unsqueeze(-1), delta, torch.zeros_like(delta)), repulsion=0.0)
     return within & ((moved - dst).norm(dim=-1) < STEP_TOLERANCE)
+
+
+def anchor_nodes(maze: Maze, nodes: Tensor, states: Tensor, anchors: int, step_limit: float,
+                 strict: bool = False) -> tuple[Tensor, Tensor]:
+    """The ``anchors`` nearest of ``nodes [M, 2]`` to each state ``[N, 2]`` (indices ``[N, a]``) with the length
+    of the one unobstructed step to each (``[N, a]``, inf where a wall is in the way). Unless ``strict``, a state
+    that sees none of them keeps its nearest one at its straight-line length (outside what was explored)."""
+    cost, index = torch.cdist(states, nodes).topk(anchors, dim=-1, largest=False)
+    seen = one_step_reach(maze, states.unsqueeze(1).expand(-1, anchors, -1), nodes[index], step_limit)
+    visible = torch.where(seen, cost, torch.full_like(cost, float("inf")))
+    if not strict:
+        visible[:, 0] = torch.where(~seen.any(dim=-1), cost[:, 0], visible[:, 0])
+    return index, visible
+
+
+def move_unseen_goals(goals: Tensor, unseen: Tensor, states: Tensor, max_shift: float) -> tuple[Tensor, list[dict]]:
+    """``goals [K, 2]`` with each goal flagged in ``unseen [K]`` moved onto its nearest of the explored ``states``
+    when that lies within ``max_shift``; one record (skill, from, to, shift) per move. Farther goals stay."""
+    goals, moves = goals.clone(), []
+    ids = unseen.nonzero().flatten().tolist()
+    if not ids:
+        return goals, moves
+    states = states.reshape(-1, 2).to(goals)
+    gap, nearest = torch.cdist(goals[ids], states).min(dim=-1)
+    for k, shift, index in zip(ids, gap.tolist(), nearest.tolist()):
+        if shift <= max_shift:
+            moves.append({"skill": k, "from": goals[k].tolist(), "to": states[index].tolist(), "shift": shift})
+            goals[k] = states[index]
+    return goals, moves
+
+
+def check_provenance(distance, what: str, maze: Maze, states: Tensor | None, goals: Tensor | None) -> None:
+    """Refuse (ValueError) a ``distance`` (with ``maze_name``, ``fingerprint`` and ``goals``) built for another
+    maze than ``maze``, from other explored ``states`` or for other ``goals`` (each checked when given)."""
+    if maze.name != distance.maze_name:
+        raise ValueError(f"this {what} was built for maze {distance.maze_name!r}, not {maze.name!r}")
+    if states is not None and states_fingerprint(states.reshape(-1, 2)) != distance.fingerprint:
+        raise ValueError(f"this {what} was built from another set of explored states "
+                         f"(fingerprint {distance.fingerprint}, these states {states_fingerprint(states)})")
+    if goals is not None and (goals.shape != distance.goals.shape
+                              or not torch.allclose(goals.to(distance.goals), distance.goals)):
+        raise ValueError(f"this {what} was built for other goals than these")
 
 
 def _edge_lengths(nodes: Tensor, maze: Maze, step_limit: float) -> Tensor:
@@ -148,15 +191,7 @@ class ExploredGraphDistance(nn.Module):
         """The nodes ``[N, a]`` each state ``[N, 2]`` joins the graph through, with their step lengths ``[N, a]``
         (inf for nodes not one unobstructed step away). Unless ``strict``, a state that sees no node joins
         through its nearest one (outside what was explored)."""
-        nearest = torch.cdist(states, self.nodes)
-        cost, index = nearest.topk(self.anchors, dim=-1, largest=False)
-        seen = one_step_reach(self._maze(states.device), states.unsqueeze(1).expand(-1, self.anchors, -1),
-                              self.nodes[index], self.step_limit)
-        visible = torch.where(seen, cost, torch.full_like(cost, float("inf")))
-        if not strict:
-            blind = ~seen.any(dim=-1)
-            visible[:, 0] = torch.where(blind, cost[:, 0], visible[:, 0])
-        return index, visible
+        return anchor_nodes(self._maze(states.device), self.nodes, states, self.anchors, self.step_limit, strict)
 
     def pairwise(self, a: Tensor, b: Tensor, strict: bool = False) -> Tensor:
         """Distance between states ``a [*B, 2]`` and ``b [*B, 2]`` -> ``[*B]``."""
@@ -207,33 +242,15 @@ class ExploredGraphDistance(nn.Module):
         decoded inside a wall, say) moved onto its nearest explored state of ``states [N, 2]``, when that
         state lies within ``max_shift``; farther goals stay, for :meth:`check_reachable` to refuse.
         Returns the goals ``[K, 2]`` and one record per move (skill, from, to, shift)."""
-        goals = self.goals.clone()
-        if goals.shape[0] == 0:
-            return goals, []
-        _, cost = self.anchor(goals, strict=True)
-        unseen = (~torch.isfinite(cost).any(dim=-1)).nonzero().flatten().tolist()
-        if not unseen:
-            return goals, []
-        states = states.reshape(-1, 2).to(goals)
-        gap, nearest = torch.cdist(goals[unseen], states).min(dim=-1)
-        moves = []
-        for k, shift, index in zip(unseen, gap.tolist(), nearest.tolist()):
-            if shift <= max_shift:
-                moves.append({"skill": k, "from": goals[k].tolist(), "to": states[index].tolist(), "shift": shift})
-                goals[k] = states[index]
-        return goals, moves
+        if self.goals.shape[0] == 0:
+            return self.goals.clone(), []
+        _, cost = self.anchor(self.goals, strict=True)
+        return move_unseen_goals(self.goals, ~torch.isfinite(cost).any(dim=-1), states, max_shift)
 
     # ------------------------------------------------------------------ checks
     def check_built_for(self, maze: Maze, states: Tensor | None = None, goals: Tensor | None = None) -> None:
         """Refuse (ValueError) when this distance was built for another maze, explored set or goal table."""
-        if maze.name != self.maze_name:
-            raise ValueError(f"this graph distance was built for maze {self.maze_name!r}, not {maze.name!r}")
-        if states is not None and states_fingerprint(states.reshape(-1, 2)) != self.fingerprint:
-            raise ValueError("this graph distance was built from another set of explored states "
-                             f"(fingerprint {self.fingerprint}, these states {states_fingerprint(states)})")
-        if goals is not None and (goals.shape != self.goals.shape
-                                  or not torch.allclose(goals.to(self.goals), self.goals)):
-            raise ValueError("this graph distance was built for other goals than these")
+        check_provenance(self, "graph distance", maze, states, goals)
 
     def check_reachable(self, starts: Tensor, goal_ids: list[int] | None = None) -> None:
         """Raise :class:`DisconnectedGoalError` naming every goal (id and position) that the graph does not

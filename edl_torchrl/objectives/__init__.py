@@ -4,6 +4,7 @@ from edl_torchrl.objectives.vqvae import VQVAELoss
 from edl_torchrl.objectives.smm import FusedSACLoss, VAELoss
 from edl_torchrl.objectives.soft_update import LeafSoftUpdate
 from edl_torchrl.objectives.metra import MetraLoss, step_constraint
+from edl_torchrl.objectives.temporal_distance import TemporalDistanceLoss
 
 __all__ = [
     "DiscriminatorLoss",
@@ -14,4 +15,5 @@ __all__ = [
     "LeafSoftUpdate",
     "MetraLoss",
     "step_constraint",
+    "TemporalDistanceLoss",
 ]

@@ -123,30 +123,29 @@ def skill_layout(options: EDLOptions, maze, runner: StageRunner, run: RunOptions
 
 def state_distance(options: EDLOptions, maze, runner: StageRunner, run: RunOptions, layout, smm_states=None):
     """The whole-maze variant's distance and the layout it trains on: None for the original (``--distance
-    euclidean`` without ``--shaping``), Euclidean for shaping alone, or a graph over the explored states
-    (``--distance graph``, built once into ``distance/``; the Explore stage runs for it even with
-    ``--centroids``). With the graph, a centroid no explored state reaches in one step moves onto the nearest
-    explored state (``--max-goal-shift``, said on stderr and in ``metrics.json``). Refuses, before any
-    training, a saved graph of other states or goals and any skill the graph cannot connect to the start."""
+    euclidean`` without ``--shaping``), Euclidean for shaping alone, or one built from the explored states
+    (``--distance graph``: shortest paths through them; ``--distance temporal``: a learned phi), built once into
+    ``distance/`` (the Explore stage runs for it even with ``--centroids``). A centroid no explored state
+    reaches in one step moves onto the nearest explored state (``--max-goal-shift``, said on stderr and in
+    ``metrics.json``). Refuses, before any training, a saved distance of other states or goals and any skill
+    the distance cannot connect to the start."""
     import sys
 
-    from edl_torchrl.distances import EuclideanDistance, ExploredGraphDistance
-    from edl_torchrl.stages import MovedGoals
+    from edl_torchrl.distances import EuclideanDistance
 
     centroids = layout.centroids()
     if options.distance == "euclidean":
         return (EuclideanDistance(centroids).to(run.device) if options.shaping else None), layout
     states = explore_states(options, maze, runner, run, smm_states)["observation"]
+    kind, build, record = _distance_builder(options, maze, states, centroids, run)
 
-    def build():
-        distance = ExploredGraphDistance.build(states, maze, centroids, num_landmarks=options.graph_nodes,
-                                               seed=run.seed)
+    def built_and_saved():
+        distance = build()
         distance.save(runner.run / "distance")
         return distance
 
-    distance = runner.stage("distance", build,
-                            lambda: ExploredGraphDistance.load(runner.run / "distance", maze, states, centroids),
-                            **{"nodes": min(options.graph_nodes, states.shape[0])})
+    distance = runner.stage("distance", built_and_saved,
+                            lambda: kind.load(runner.run / "distance", maze, states, centroids), **record)
     goals, moves = distance.goals_on_explored(states, options.max_goal_shift) if options.max_goal_shift else (None, [])
     if moves:
         for move in moves:
@@ -159,6 +158,20 @@ def state_distance(options: EDLOptions, maze, runner: StageRunner, run: RunOptio
     starts = maze.sample_start(256, generator=torch.Generator(device=maze.device).manual_seed(run.seed))
     distance.check_reachable(starts, layout.used_codes if options.skill_prior == "used" else None)
     return distance.to(run.device), layout
+
+
+def _distance_builder(options: EDLOptions, maze, states, centroids, run: RunOptions):
+    """``--distance``'s class, a function that builds it from the explored states, and what the stage records."""
+    from edl_torchrl.distances import ExploredGraphDistance, TemporalDistance, TemporalDistanceConfig
+
+    if options.distance == "graph":
+        return (ExploredGraphDistance, lambda: ExploredGraphDistance.build(
+            states, maze, centroids, num_landmarks=options.graph_nodes, seed=run.seed),
+            {"nodes": min(options.graph_nodes, states.shape[0])})
+    config = TemporalDistanceConfig(updates=options.temporal_updates)
+    return (TemporalDistance, lambda: TemporalDistance.fit(
+        states, maze, centroids, config, num_nodes=options.graph_nodes, seed=run.seed, progress=run.progress),
+        {"updates": config.updates})
 
 
 @dataclasses.dataclass
@@ -197,25 +210,25 @@ def build_edl_learner(options: EDLOptions, learn_config: LearnConfig, maze, layo
     """Learn's parts: the env with EDL's skill prior (codebook vectors as skills), the EDL reward of the
     layout's goals, the Beta policy and critic (3 hidden layers and an anti-goal critic for EDL+SR, as the
     original runs it), and for ``--reward sr`` Sibling Rivalry as the batch source. ``distance``
-    (:func:`state_distance`) makes sr's distances wall-aware (``--distance graph``) and shapes the reward
+    (:func:`state_distance`) makes sr's distances wall-aware (``--distance graph`` or ``temporal``) and shapes the reward
     (``--shaping``)."""
     sr, device, seed = options.sibling_rivalry, run.device, run.seed
     num_envs = 2 * learn_config.num_envs if sr else learn_config.num_envs
     env = TransformedEnv(PointMazeEnv(maze, num_envs=num_envs, max_steps=50, device=device, seed=seed),
                          _skill_prior(options, layout, seed, device))
-    graph = distance if options.distance == "graph" else None
+    wall_aware = distance if options.distance != "euclidean" else None  # graph or temporal
     with seeded(seed + 3):  # a reward model's initialisation (a discriminator), apart from the networks'
-        reward = _edl_reward(options, layout, graph if sr else None).to(device)
+        reward = _edl_reward(options, layout, wall_aware if sr else None).to(device)
     if options.shaping:
         reward = PotentialShaping(reward, distance, options.shaping, gamma=1.0 if sr else learn_config.gamma)
-    inclusion = graph.pairwise if graph is not None and sr else None
+    inclusion = wall_aware.pairwise if wall_aware is not None and sr else None
     hidden = (128,) * (options.hidden_layers or (len(SR_HIDDEN_SIZES) if sr else 2))
     critic_keys = ("observation", "skill", "antigoal") if sr else ("observation", "skill")
     with seeded(seed):  # network initialisation
         actor = make_beta_actor(2, layout.code_size, hidden, device=device)
         critic = make_value_critic(2 + layout.code_size + (2 if sr else 0), hidden, in_keys=critic_keys, device=device)
     starts = maze.start_sampler(oracle_fraction=options.oracle_starts) if options.oracle_starts else None
-    curriculum, guide = _curriculum_and_guide(options, learn_config, maze, layout, graph)
+    curriculum, guide = _curriculum_and_guide(options, learn_config, maze, layout, wall_aware)
     source = SiblingRivalry(env, reward, epsilon=options.sr_epsilon, start_sampler=starts, seed=seed,
                             distance=inclusion, start_curriculum=curriculum, batch_observer=guide) if sr else None
     skill_ids = layout.used_codes if options.skill_prior == "used" else list(range(layout.num_codes))
@@ -279,12 +292,14 @@ def edl_evaluation(learner: EDLLearner, maze, layout, rollouts_per_skill: int, s
 def save_edl_figures(run_dir, maze, layout, rollouts, per_epoch: dict, skill_ids, distance=None,
                      reward: nn.Module | None = None, reward_spec: EDLRewardSpec | None = None) -> None:
     """``skills.png``, ``reward_landscapes.png`` (what ``reward`` pays for each skill, its spec's landscape;
-    Appendix Fig. 10 for ``loglik``), ``curves.png``, ``skills_by_epoch.png``, and with a graph distance
+    Appendix Fig. 10 for ``loglik``), ``curves.png``, ``skills_by_epoch.png``, and with a graph or temporal distance
     ``distance_landscapes.png`` (minus the distance to each skill's goal); skills are coloured by code id as in
     the Discover stage's ``centroids.png`` / ``partition.png``."""
+    from edl_torchrl.distances import ExploredGraphDistance, TemporalDistance
+
     centroids = layout.centroids()
-    if distance is not None and hasattr(distance, "far"):
-        far = float(distance.far)
+    if isinstance(distance, (ExploredGraphDistance, TemporalDistance)):  # built from explored states
+        far = float(distance.to_all_goals(distance.nodes).max())
         landscape = plot_reward_landscapes(
             maze, lambda s, k: -distance.to_goal(s.to(centroids), torch.full(s.shape[:-1], k, dtype=torch.long)),
             layout.num_codes, vmin=-far, vmax=0.0, cmap="viridis")
