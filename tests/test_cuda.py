@@ -133,6 +133,24 @@ def test_graph_distance_and_whole_maze_rewards_on_cuda():
     assert out.device.type == "cuda" and torch.isfinite(out).all()
 
 
+def test_temporal_distance_fits_and_moves_to_cuda(tmp_path):
+    from edl_torchrl.distances import TemporalDistance, TemporalDistanceConfig
+
+    maze = get_maze("tree")
+    states = explore_oracle(maze, 512, generator=torch.Generator().manual_seed(0))["observation"]
+    goals = torch.tensor([[0.0, 0.0], [-4.0, -3.0]])
+    config = TemporalDistanceConfig(updates=30)
+    on_gpu = TemporalDistance.fit(states.to(CUDA), maze.to(CUDA), goals.to(CUDA), config, num_nodes=128)
+    probe = torch.tensor([[0.0, -1.0], [6.0, -6.0]], device=CUDA)
+    assert on_gpu.to_all_goals(probe).device.type == "cuda" and torch.isfinite(on_gpu.to_all_goals(probe)).all()
+    on_gpu.check_reachable(torch.tensor([[0.0, 0.0]], device=CUDA))  # the start cell sees explored states
+    on_cpu = TemporalDistance.fit(states, maze, goals, config, num_nodes=128).to(CUDA)
+    assert torch.allclose(on_cpu.to_goal(probe, torch.tensor([1, 0], device=CUDA)).cpu(),
+                          on_cpu.cpu().to_goal(probe.cpu(), torch.tensor([1, 0])), atol=1e-4)
+    on_gpu.save(tmp_path / "d")
+    assert TemporalDistance.load(tmp_path / "d", maze.to(CUDA)).nodes.device.type == "cuda"
+
+
 def test_compiled_ppo_update_on_cuda():
     """The compiled PPO loss (padded minibatches) on the GPU moves the parameters as eager does."""
     import copy
