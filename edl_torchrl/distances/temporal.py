@@ -86,7 +86,8 @@ class TemporalDistance(nn.Module):
         self._mazes = {maze.device: maze}
         self.fit_summary: dict[str, float] = {}  # the last training step's spread, dual lambda, violation
         self.register_buffer("nodes", nodes.float().clone())
-        self.register_buffer("goals", torch.zeros(0, 2) if goals is None else torch.as_tensor(goals).float().clone())
+        goals = torch.zeros(0, 2) if goals is None else torch.as_tensor(goals)
+        self.register_buffer("goals", goals.to(self.nodes.device, torch.float32).clone())
 
     @classmethod
     def fit(cls, states: Tensor, maze: Maze, goals: Tensor | None = None,
