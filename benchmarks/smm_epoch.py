@@ -13,7 +13,7 @@ critics, soft target update). Settings compared (everything else at the defaults
 * floor: the same networks (policy, twin critics, discriminator, VAE encoder and decoder) as plain
   ``nn.Sequential`` MLPs, forward + backward + one fused Adam step, no sampling and no TorchRL
   (``--compiled-floor``: also with the forward and backward through ``torch.compile``);
-* ``--compiled-update``: "now" with ``SMMConfig(compile_update=True)``: the joint loss, forward and backward,
+* ``--compiled-update``: "now" with ``SMMConfig.speed.compile_update``: the joint loss, forward and backward,
   through ``torch.compile`` as one graph (cycle and epoch rows).
 
 The cycle rows start from fresh networks; the epoch rows train, so they also show what denormals cost once
@@ -124,14 +124,14 @@ def main() -> None:
     parser.add_argument("--compiled-floor", action="store_true",
                         help="also the floor with torch.compile (needs a C++ compiler; compiles first)")
     parser.add_argument("--compiled-update", action="store_true",
-                        help="also SMMConfig(compile_update=True): cycle and epoch rows (compiles first)")
+                        help="also SMMConfig.speed.compile_update: cycle and epoch rows (compiles first)")
     args = parser.parse_args()
     if args.epochs < 2:
         parser.error(f"--epochs must be >= 2 (epochs 2.. are timed), got {args.epochs}")
     torch.set_num_threads(1)
     now = SMMConfig(separate_policies=not args.shared_policy)
-    before = dataclasses.replace(now, policy_routing="dense", joint_update=False, flush_denormals=False)
-    compiled = dataclasses.replace(now, compile_update=True)
+    before = now.with_speed(policy_routing="dense", joint_update=False, flush_denormals=False)
+    compiled = now.with_speed(compile_update=True)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"SMM, policy {'shared' if args.shared_policy else 'separate (K heads)'}, hidden {now.hidden}, batch "
           f"{now.batch_size}, 1 thread, load average {load:.2f} on {os.cpu_count()} cores\n")
@@ -149,7 +149,7 @@ def main() -> None:
     print("\n| setting | s / epoch (1000 env steps) | epoch 1 (fills the buffer; compiles) | paper budget (50 epochs) |"
           "\n|---|---:|---:|---:|")
     settings = (("before", before), ("now", now),
-                ("now, denormals not flushed", dataclasses.replace(now, flush_denormals=False)))
+                ("now, denormals not flushed", now.with_speed(flush_denormals=False)))
     if args.compiled_update:
         settings += (("now, compile_update=True", compiled),)
     for name, config in settings:

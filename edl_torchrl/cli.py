@@ -247,7 +247,7 @@ FLAGS: list[Flag] = [
        lambda: ("min", "first")),
     _F("SMMConfig", "value_network", "--value-network", "SAC v1 with a V(s, z) network, as the original "
        "(needs --sac-loss torchrl)", switch=True),
-    _F("SMMConfig", "compile_update", "--compile-update", "the update's loss, forward and backward, through "
+    _F("SMMSpeed", "compile_update", "--compile-update", "the update's loss, forward and backward, through "
        "torch.compile (needs a C++ compiler; compiles once, then faster updates)", switch=True),
     _F("SMMConfig", "adam", "--adam", "Adam's eps before bias correction (original, as the original code) or "
        "after it (torch)", _choices("edl_torchrl.optim", "ADAM_FORMS")),
@@ -257,10 +257,10 @@ FLAGS: list[Flag] = [
 def _config_classes() -> dict[str, type]:
     from edl_torchrl.options import (DownstreamOptions, EDLOptions, MetraOptions, MIOptions, RunOptions,
                                                SMMOptions)
-    from edl_torchrl.stages import DiscoverConfig, LearnConfig, MetraConfig, SMMConfig
+    from edl_torchrl.stages import DiscoverConfig, LearnConfig, MetraConfig, SMMConfig, SMMSpeed
 
     return {c.__name__: c for c in (RunOptions, EDLOptions, MIOptions, SMMOptions, MetraOptions, DownstreamOptions,
-                                    LearnConfig, DiscoverConfig, SMMConfig, MetraConfig)}
+                                    LearnConfig, DiscoverConfig, SMMConfig, SMMSpeed, MetraConfig)}
 
 
 def _field_default(cls: type, field: str) -> Any:
@@ -308,14 +308,15 @@ def _add(parser: argparse.ArgumentParser, flag: Flag, cls: type, default: Any) -
 
 
 #: Stage configs whose every other field gets a generated flag ``--<prefix>-<field>`` (``--learn-entropy-coeff``).
-FIELD_FLAG_PREFIX = {"LearnConfig": "learn", "DiscoverConfig": "discover", "SMMConfig": "smm",
+FIELD_FLAG_PREFIX = {"LearnConfig": "learn", "DiscoverConfig": "discover", "SMMConfig": "smm", "SMMSpeed": "smm",
                      "MetraConfig": "metra"}
 #: (config, field) that no generated flag sets, and why: the recipe sets it from another flag or itself.
 NOT_FLAGS = {("LearnConfig", "seed"): "--seed", ("LearnConfig", "progress"): "--no-progress",
              ("LearnConfig", "resume"): "a run directory resumes by itself",
              ("LearnConfig", "eval_start_state"): "each recipe's evaluation protocol",
              ("DiscoverConfig", "codebook_size"): "--num-skills", ("MetraConfig", "num_skills"): "--num-skills",
-             ("SMMConfig", "states_epoch"): "--smm-epoch of the recipe reading the states"}
+             ("SMMConfig", "states_epoch"): "--smm-epoch of the recipe reading the states",
+             ("SMMConfig", "speed"): "the SMMSpeed flags"}
 
 
 def field_docs(cls: type) -> dict[str, str]:
@@ -541,7 +542,7 @@ def mi_parser(description: str | None = None) -> RecipeArgumentParser:
 
 def smm_parser(description: str | None = None) -> RecipeArgumentParser:
     """Flags of ``recipes/smm.py`` (SMMConfig flags left unset take ``SMMConfig.for_maze``'s values)."""
-    p = make_parser(description, ["RunOptions", "SMMOptions", "SMMConfig"], unset=["SMMConfig"])
+    p = make_parser(description, ["RunOptions", "SMMOptions", "SMMConfig", "SMMSpeed"], unset=["SMMConfig"])
     p.settings = smm_settings
     p.add_check(lambda a: "--value-network needs --sac-loss torchrl" if a.value_network and a.sac_loss != "torchrl"
                 else None)
@@ -554,7 +555,7 @@ def smm_parser(description: str | None = None) -> RecipeArgumentParser:
 def _smm_config(args: argparse.Namespace):
     from edl_torchrl.stages import SMMConfig
 
-    return SMMConfig.for_maze(args.maze, **config_values(args, "SMMConfig"))
+    return SMMConfig.for_maze(args.maze, speed=build_config(args, "SMMSpeed"), **config_values(args, "SMMConfig"))
 
 
 def _settings_error(build: Callable[[argparse.Namespace], Any]) -> Callable[[argparse.Namespace], str | None]:

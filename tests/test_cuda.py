@@ -8,7 +8,7 @@ from edl_torchrl.envs import PointMazeEnv, get_maze, soak_move
 from edl_torchrl.eval import rollout_skills
 from edl_torchrl.modules import SkillDiscriminator, make_beta_actor, make_value_critic
 from edl_torchrl.rewards import ReverseMIReward
-from edl_torchrl.stages import DiscoverConfig, LearnConfig, SMMConfig, discover, explore_oracle, explore_smm, learn
+from edl_torchrl.stages import DiscoverConfig, LearnConfig, SMMConfig, SMMSpeed, discover, explore_oracle, explore_smm, learn
 from edl_torchrl.transforms import SkillPrior
 
 pytestmark = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
@@ -100,7 +100,7 @@ def test_smm_compiled_update_on_cuda():
     torch.manual_seed(0)
     eager = SMMLearner(config, CUDA)
     torch.manual_seed(0)
-    compiled = SMMLearner(SMMConfig(hidden=(32, 32), compile_update=True), CUDA)
+    compiled = SMMLearner(SMMConfig(hidden=(32, 32), speed=SMMSpeed(compile_update=True)), CUDA)
     for step in range(2):
         aux_batch, sac_batch = transitions(64, 2 * step + 1), transitions(64, 2 * step + 2)
         for learner in (eager, compiled):

@@ -13,7 +13,7 @@ from edl_torchrl.modules.sac import SkillMixtureMLP, make_mixture_actor, make_q_
 from edl_torchrl.modules.vae import VAEDensity
 from edl_torchrl.objectives.smm import FusedSACLoss, VAELoss
 from edl_torchrl.rewards.smm import SMMReward
-from edl_torchrl.stages import SMMArtifact, SMMConfig, SMMLearner, explore_random, explore_smm, make_smm_replay_buffer
+from edl_torchrl.stages import SMMArtifact, SMMConfig, SMMLearner, SMMSpeed, explore_random, explore_smm, make_smm_replay_buffer
 
 K = 4
 
@@ -262,7 +262,7 @@ def test_sac_batches_get_the_current_models_rewards_unless_frozen(reward_mode):
     """"recompute": the SAC loss sees the SMM reward of the models as they are at that update, and the caller's
     batch (and the replay storage) keep the collected rewards; "frozen": the stored rewards."""
     torch.manual_seed(0)
-    learner = SMMLearner(SMMConfig(hidden=(32, 32), nu_density=0.0, reward_mode=reward_mode, joint_update=False), "cpu")
+    learner = SMMLearner(SMMConfig(hidden=(32, 32), nu_density=0.0, reward_mode=reward_mode, speed=SMMSpeed(joint_update=False)), "cpu")
     replay = make_smm_replay_buffer(256)
     stored = _transitions(256)
     replay.extend(stored.clone())
@@ -305,7 +305,7 @@ def test_value_network_option_trains_a_v_network_sac_v1():
     with pytest.raises(ValueError, match="needs sac_loss='torchrl'"):
         SMMConfig(value_network=True)
     torch.manual_seed(0)
-    learner = SMMLearner(SMMConfig(hidden=(32, 32), value_network=True, sac_loss="torchrl", joint_update=False), "cpu")
+    learner = SMMLearner(SMMConfig(hidden=(32, 32), value_network=True, sac_loss="torchrl", speed=SMMSpeed(joint_update=False)), "cpu")
     sac_replay = make_smm_replay_buffer(256)
     sac_replay.extend(_transitions(256))
     value_params = dict(learner.sac_loss.value_network_params.flatten_keys().items())
@@ -326,7 +326,7 @@ def test_joint_update_equals_the_aux_and_sac_steps_in_turn(value_network):
     torch.manual_seed(0)
     joint = SMMLearner(config, "cpu")
     torch.manual_seed(0)
-    sequential = SMMLearner(dataclasses.replace(config, joint_update=False), "cpu")
+    sequential = SMMLearner(config.with_speed(joint_update=False), "cpu")
     aux_batch, sac_batch = _transitions(64, seed=1), _transitions(64, seed=2)
     for _ in range(3):
         torch.manual_seed(5)
@@ -347,7 +347,7 @@ def test_compiled_joint_update_equals_eager(separate, cpu_compile):
         torch.manual_seed(0)
         eager = SMMLearner(config, "cpu")
         torch.manual_seed(0)
-        compiled = SMMLearner(dataclasses.replace(config, compile_update=True), "cpu")
+        compiled = SMMLearner(config.with_speed(compile_update=True), "cpu")
         for step in range(3):  # batches with different per-skill counts: the routing's width changes
             aux_batch, sac_batch = _transitions(64, seed=2 * step + 1), _transitions(64, seed=2 * step + 2)
             for learner in (eager, compiled):
@@ -380,11 +380,23 @@ def test_compiled_joint_loss_is_one_graph(cpu_compile):
 
 
 # ------------------------------------------------------------------------------------------ config / artifact
+def test_speed_switches_live_apart_and_old_flat_configs_still_load():
+    """The algorithm's settings and the speed switches are separate; a config saved with the switches at the
+    top (before SMMConfig.speed) reads back the same."""
+    config = SMMConfig(alpha=0.1).with_speed(compile_update=True, policy_routing="dense")
+    assert {f.name for f in dataclasses.fields(SMMSpeed)}.isdisjoint(f.name for f in dataclasses.fields(SMMConfig))
+    assert SMMConfig.from_dict(dataclasses.asdict(config)) == config
+    assert SMMConfig(**dataclasses.asdict(config)) == config  # the nested dict is read back as an SMMSpeed
+    flat = {k: v for k, v in dataclasses.asdict(config).items() if k != "speed"}
+    flat.update(compile_update=True, policy_routing="dense", joint_update=True, flush_denormals=True)
+    assert SMMConfig.from_dict(flat) == config
+
+
 def test_config_validation_and_maze_defaults():
     with pytest.raises(ValueError, match="compile_update"):
-        SMMConfig(compile_update=True, joint_update=False)
+        SMMConfig(speed=SMMSpeed(compile_update=True, joint_update=False))
     with pytest.raises(ValueError, match="compile_update"):
-        SMMConfig(compile_update=True, sac_loss="torchrl")
+        SMMConfig(sac_loss="torchrl", speed=SMMSpeed(compile_update=True))
     with pytest.raises(ValueError, match="reward_mode"):
         SMMConfig(reward_mode="sometimes")
     with pytest.raises(ValueError, match="sac_loss"):
@@ -403,7 +415,7 @@ def test_same_seed_same_run(reward_mode, compile_update, request):
     if compile_update:
         request.getfixturevalue("cpu_compile")
     config = SMMConfig(epochs=2, steps_per_epoch=100, warmup_steps=50, num_envs=10, hidden=(32, 32),
-                       save_states_every=2, reward_mode=reward_mode, compile_update=compile_update)
+                       save_states_every=2, reward_mode=reward_mode, speed=SMMSpeed(compile_update=compile_update))
     first, second = (explore_smm("square", config, seed=3, progress=False) for _ in range(2))
     torch.testing.assert_close(first.states()["observation"], second.states()["observation"])
     assert first.metrics[-1]["loss_qvalue"] == second.metrics[-1]["loss_qvalue"]
@@ -420,7 +432,7 @@ def test_updates_run_with_denormals_flushed_unless_disabled(monkeypatch, flush):
         seen.append(bool(torch.tensor([1e-40]) * 1.0 == 0))
         update(self, replay)
     monkeypatch.setattr(SMMLearner, "update_from", recording_update)
-    config = SMMConfig(epochs=1, steps_per_epoch=100, warmup_steps=50, hidden=(16,), flush_denormals=flush)
+    config = SMMConfig(epochs=1, steps_per_epoch=100, warmup_steps=50, hidden=(16,), speed=SMMSpeed(flush_denormals=flush))
     explore_smm("square", config, seed=0, progress=False)
     assert seen and all(f == flush for f in seen)
     assert not bool(torch.tensor([1e-40]) * 1.0 == 0)  # the caller's default afterwards

@@ -4,7 +4,7 @@ from edl_torchrl.stages.kmeans import KMeansLayout, discover_kmeans
 from edl_torchrl.stages.layouts import DISCOVERY_METHODS, DiscoveryMethod, SkillLayout, discovery_method
 from edl_torchrl.stages.exploration import (box_prior, check_memmap, explore_oracle, explore_random, load_states,
                                            save_states)
-from edl_torchrl.stages.smm import SMMArtifact, SMMConfig, SMMLearner, explore_smm, make_smm_replay_buffer
+from edl_torchrl.stages.smm import SMMArtifact, SMMConfig, SMMLearner, SMMSpeed, explore_smm, make_smm_replay_buffer
 from edl_torchrl.stages.learn_components import (
     AdvantageEstimator,
     EpochRecorder,
@@ -58,6 +58,7 @@ __all__ = [
     "discover",
     "SMMArtifact",
     "SMMConfig",
+    "SMMSpeed",
     "explore_oracle",
     "explore_random",
     "explore_smm",

@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +25,7 @@ from edl_torchrl.optim import ADAM_FORMS, make_adam
 from edl_torchrl.stages.exploration import load_states, save_states
 from edl_torchrl.stages.learn_components import EpochRecorder
 
-__all__ = ["SMMArtifact", "SMMConfig", "SMMLearner", "SMM_STORED_KEYS", "compile_joint_loss", "explore_smm",
+__all__ = ["SMMArtifact", "SMMConfig", "SMMLearner", "SMMSpeed", "SMM_STORED_KEYS", "compile_joint_loss", "explore_smm",
            "make_smm_replay_buffer"]
 
 
@@ -36,6 +36,26 @@ _MAZE_DEFAULTS = {  # the reference's examples/{square,tree}_maze/smm.json
     "tree": {"alpha": 0.1, "nu_density": 1.0, "states_epoch": 5},
 }
 _MAZE_ALIASES = {"square_a": "square", "square_tree": "tree"}
+
+
+@dataclass
+class SMMSpeed:
+    """How SMM's update runs, not what it computes: each switch gives the same updates as its alternative (tested
+    equal, up to float rounding), only faster on some machines. ``SMMConfig.speed``; flags ``--smm-<field>``."""
+
+    policy_routing: str = "gather"           # separate policies: each row through its own head ("dense": all
+    #                                          K heads on every row, K x the actor's arithmetic)
+    joint_update: bool = True                # the cycle's aux and SAC steps as one backward + one Adam step
+    #                                          (equal to two steps in a row, see SMMLearner.update)
+    flush_denormals: bool = True             # CPU: denormal floats as zero while training (dead units' Adam
+    #                                          moments decay into denormals, which the CPU computes far slower)
+    compile_update: bool = False             # the joint loss (forward + backward) through torch.compile: one
+    #                                          graph (needs joint_update, sac_loss="fused" and a C++ compiler;
+    #                                          compiles once at the first update)
+
+
+#: The speed switches' names, for configs saved before ``SMMConfig.speed`` held them (:meth:`SMMConfig.from_dict`).
+_SPEED_FIELDS = ("policy_routing", "joint_update", "flush_denormals", "compile_update")
 
 
 @dataclass
@@ -69,10 +89,6 @@ class SMMConfig:
     #                                          original code ("torch": torch.optim.Adam's form)
     hidden: tuple[int, ...] = (128, 128, 128)
     separate_policies: bool = True           # K stacked policies (SMM's mixture); False: one conditioned net
-    policy_routing: str = "gather"           # separate policies: each row through its own head ("dense": all
-    #                                          K heads on every row, K x the actor's arithmetic)
-    joint_update: bool = True                # the cycle's aux and SAC steps as one backward + one Adam step
-    #                                          (equal to two steps in a row, see SMMLearner.update)
     nu_discriminator: float = 1.0            # im_params.nu
     nu_density: float = 0.05                 # density_params.nu (square 0.05, tree 1)
     vae_beta: float = 0.5
@@ -88,13 +104,9 @@ class SMMConfig:
     #                                          reference, §6; needs sac_loss="fused")
     value_network: bool = False              # True: SAC v1 as the reference (§6): a V(s, z) network and its
     #                                          polyak target give the Q target; needs sac_loss="torchrl"
-    flush_denormals: bool = True             # CPU: denormal floats as zero while training (dead units' Adam
-    #                                          moments decay into denormals, which the CPU computes far slower)
-    compile_update: bool = False             # the joint loss (forward + backward) through torch.compile: one
-    #                                          graph (needs joint_update, sac_loss="fused" and a C++ compiler;
-    #                                          compiles once at the first update)
     save_states_every: int = 5               # save_buffer_freq
     states_epoch: int | None = None          # which saved buffer the Discover stage reads (None: last)
+    speed: SMMSpeed = field(default_factory=SMMSpeed)  # how the update runs, not what it computes
 
     def __post_init__(self) -> None:
         if self.reward_mode not in _REWARD_MODES:
@@ -109,7 +121,9 @@ class SMMConfig:
             raise ValueError("actor_q='first' (the reference's Q1-only actor loss) needs sac_loss='fused'")
         if self.value_network and self.sac_loss != "torchrl":
             raise ValueError("value_network=True (SAC v1, the reference's V network) needs sac_loss='torchrl'")
-        if self.compile_update and not (self.joint_update and self.sac_loss == "fused"):
+        if isinstance(self.speed, dict):  # read back from a saved config
+            self.speed = SMMSpeed(**self.speed)
+        if self.speed.compile_update and not (self.speed.joint_update and self.sac_loss == "fused"):
             raise ValueError("compile_update=True compiles the joint loss: it needs joint_update=True and "
                              "sac_loss='fused'")
         for name in ("num_skills", "epochs", "steps_per_epoch", "batch_size", "num_envs", "max_episode_steps"):
@@ -122,6 +136,18 @@ class SMMConfig:
         if self.save_states_every < 1:
             raise ValueError(f"save_states_every must be >= 1, got {self.save_states_every}")
         self.hidden = tuple(int(h) for h in self.hidden)
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> "SMMConfig":
+        """A config from ``dataclasses.asdict`` output, also of configs saved with the speed switches at the top."""
+        values = dict(values)
+        speed = dict(values.pop("speed", {}) or {})
+        speed.update({name: values.pop(name) for name in _SPEED_FIELDS if name in values})
+        return cls(**values, speed=SMMSpeed(**speed))
+
+    def with_speed(self, **switches: Any) -> "SMMConfig":
+        """The same config with some speed switches changed (``config.with_speed(compile_update=True)``)."""
+        return replace(self, speed=replace(self.speed, **switches))
 
     @classmethod
     def for_maze(cls, maze: str, **overrides: Any) -> "SMMConfig":
@@ -200,7 +226,7 @@ class SMMArtifact:
         path = Path(path)
         with open(path / "smm_artifact.json") as f:
             data = json.load(f)
-        config = SMMConfig(**data["config"])
+        config = SMMConfig.from_dict(data["config"])
         artifact = cls(config=config, metrics=data["metrics"],
                        snapshots={int(e): path / p for e, p in data["states"].items()}, run_dir=path)
         if load_modules and (path / "smm_modules.pt").exists():
@@ -220,7 +246,7 @@ def _build_smm_modules(config: SMMConfig, device) -> dict[str, torch.nn.Module]:
     K = config.num_skills
     modules = {
         "actor": make_mixture_actor(K, hidden=config.hidden, separate_policies=config.separate_policies,
-                                    routing=config.policy_routing, device=device),
+                                    routing=config.speed.policy_routing, device=device),
         "qvalue": make_q_critic(K, hidden=config.hidden, device=device),
         "discriminator": SkillDiscriminator(K, hidden=config.hidden, device=device),
         "density": VAEDensity(2 + K, code_size=config.vae_code_size, hidden=config.hidden, device=device),
@@ -277,7 +303,7 @@ class SMMLearner(torch.nn.Module):
         groups = [{"params": sac_params, "lr": config.lr},
                   {"params": list(self.discriminator.parameters()), "lr": config.discriminator_lr},
                   {"params": list(self.density.parameters()), "lr": config.density_lr}]
-        if config.joint_update:  # one Adam over disjoint parameter groups: the same per-parameter updates
+        if config.speed.joint_update:  # one Adam over disjoint parameter groups: the same per-parameter updates
             self.optimizers = {"optim": make_adam(groups, lr=config.lr, eps=config.adam_eps, form=config.adam)}
         else:
             self.optimizers = {"sac_optim": make_adam(groups[:1], lr=config.lr, eps=config.adam_eps, form=config.adam),
@@ -286,7 +312,7 @@ class SMMLearner(torch.nn.Module):
         from edl_torchrl.utils import UpdateStats
 
         self._stats = UpdateStats()
-        if config.compile_update:
+        if config.speed.compile_update:
             self.joint_loss = compile_joint_loss(self.joint_loss)
 
     def update_from(self, replay) -> None:
@@ -297,7 +323,7 @@ class SMMLearner(torch.nn.Module):
         SAC minibatch and :meth:`sac_update` (whose recomputed rewards see the updated models).
         """
         size = self.config.batch_size
-        if self.config.joint_update:
+        if self.config.speed.joint_update:
             aux_batch, sac_batch = replay.sample(2 * size).split(size)
             self.joint_update(aux_batch, sac_batch)
         else:
@@ -511,7 +537,7 @@ def explore_smm(
     if not isinstance(config, SMMConfig):
         raise TypeError(f"config must be an SMMConfig, got {type(config).__name__}")
     # seeded: network initialisation, SAC sampling, replay sampling; denormals_flushed: see its docstring
-    with seeded(seed, device), denormals_flushed(config.flush_denormals):
+    with seeded(seed, device), denormals_flushed(config.speed.flush_denormals):
         smm = SMMRun(maze, config, run_dir, torch.device(device), seed, resume)
         smm.train(logger, progress)
     return smm.finish()
