@@ -380,6 +380,27 @@ def all_flags() -> list[Flag]:
     return [*FLAGS, *(flag for config in FIELD_FLAG_PREFIX for flag in field_flags(config))]
 
 
+def has_flag(parser: RecipeArgumentParser, name: str) -> bool:
+    """Whether ``parser`` knows the option ``name`` (found by parsing it alone)."""
+    try:
+        parser.check([name])
+    except RecipeArgumentError as err:
+        return "unrecognized arguments" not in str(err)
+    return True
+
+
+def flags_for_field(parser: RecipeArgumentParser, name: str) -> list[str]:
+    """The flags of ``parser`` that set a config field called ``name`` (``lr`` -> ``["--learn-lr"]`` in the MI
+    recipes): how a sweep grid may name a setting by its field alone."""
+    field = name.lstrip("-").replace("-", "_")
+    found: list[str] = []
+    for flag in (f for f in all_flags() if f.field == field):
+        names = [n for n in flag_names(flag) if has_flag(parser, n)]
+        if names and names[-1] not in found:
+            found.append(names[-1])  # the systematic name where there is one
+    return found
+
+
 def _add_field_flag(parser, flag: Flag, cls: type) -> None:
     """A generated flag: unset (None) unless given, so the recipe's defaults stand; the help shows the field's."""
     kind, default = _flag_kind(cls, flag.field), _field_default(cls, flag.field)

@@ -132,3 +132,16 @@ def test_a_sweep_grid_takes_a_generated_flag(tmp_path):
     assert [t.argv[t.argv.index("--learn-entropy-coeff") + 1] for t in trials] == ["0.01", "0.05"]
     with pytest.raises(SweepError):
         plan_trials(SweepSpec(recipe="edl", seeds=(0,), grid=parse_grid(["learn-no-such-field=1,2"])), tmp_path / "x")
+
+
+def test_a_sweep_grid_names_a_setting_by_its_field(tmp_path):
+    """``--grid lr=...`` on an MI recipe sets LearnConfig.lr (its one ``lr`` field); where two configs have
+    the field (EDL: the Learn and the Discover stage's ``lr``) the key is refused, naming both flags."""
+    from edl_torchrl.studies.sweep import SweepError, SweepSpec, parse_grid, plan_trials
+
+    trials = plan_trials(SweepSpec(recipe="reverse_mi", seeds=(0,), grid=parse_grid(["lr=1e-4,3e-4"]),
+                                   extra=("--epochs", "1")), tmp_path / "mi")
+    assert [t.argv[t.argv.index("--learn-lr") + 1] for t in trials] == ["1e-4", "3e-4"]
+    assert trials[0].run_dir.parent.name == "learn-lr-1e-4"
+    with pytest.raises(SweepError, match="--learn-lr, --discover-lr"):
+        plan_trials(SweepSpec(recipe="edl", seeds=(0,), grid=parse_grid(["lr=1e-4,3e-4"])), tmp_path / "edl")

@@ -35,7 +35,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from edl_torchrl.cli import RECIPES, RecipeArgumentError, recipe_parser
+from edl_torchrl.cli import RECIPES, RecipeArgumentError, flags_for_field, has_flag, recipe_parser
 from edl_torchrl.studies.cluster import PROJECT_ROOT, ClusterInputError, code_runtime_env, shipped_argv
 from edl_torchrl.studies.storage import Mirror, SweepStorage
 from edl_torchrl.utils.checkpoint import CHECKPOINT_FILE
@@ -147,6 +147,18 @@ def _setting_dir(setting: tuple[tuple[str, str], ...]) -> str:
     return "__".join(f"{_slug(flag.lstrip('-'))}-{_slug(_short(value))}" for flag, value in setting)
 
 
+def _grid_flag(parser, recipe: str, flag: str) -> str:
+    """A grid key as the recipe's flag: itself when the recipe has it, else the one flag that sets a config
+    field of that name (``lr`` -> ``--learn-lr``); two such flags are refused as ambiguous."""
+    if has_flag(parser, flag):
+        return flag
+    candidates = flags_for_field(parser, flag)
+    if len(candidates) > 1:
+        raise SweepError(f"grid key {flag.lstrip('-')} names the fields of {', '.join(candidates)} in recipe "
+                         f"{recipe}: use one of those flags")
+    return candidates[0] if candidates else flag
+
+
 def _flag_kind(parser, flag: str) -> str | None:
     """"switch" (an on/off flag), "value" (takes a value) or None (the recipe has no such flag), found
     by parsing the flag alone."""
@@ -186,6 +198,8 @@ def plan_trials(spec: SweepSpec, out: str | os.PathLike) -> list[Trial]:
     if reserved:
         raise SweepError(f"{', '.join(reserved)}: set by the sweep for every trial (use --seeds, --out); remove")
     parser = recipe_parser(spec.recipe)
+    spec = dataclasses.replace(spec, grid=tuple((_grid_flag(parser, spec.recipe, flag), values)
+                                                 for flag, values in spec.grid))
     kinds = {flag: _flag_kind(parser, flag) for flag, _ in spec.grid}
     unknown = sorted(f for f, kind in kinds.items() if kind is None)
     if unknown:
