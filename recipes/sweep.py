@@ -37,7 +37,9 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     run = commands.add_parser("run", help="run (or resume) a sweep")
     run.add_argument("recipe", choices=sorted(RECIPES))
     run.add_argument("--seeds", type=int, nargs="+", required=True)
-    run.add_argument("--grid", nargs="*", default=[], metavar="FLAG=V1,V2", help="flag values to sweep; FLAG is a recipe flag, or a config field's name when one flag sets it (lr: --learn-lr)")
+    run.add_argument("--grid", nargs="*", default=[], metavar="FLAG=V1,V2",
+                     help="flag values to sweep; FLAG is a recipe flag, or a config field's name when one flag "
+                     "sets it (lr: --learn-lr)")
     run.add_argument("--out", default=None, help="sweep directory (default runs/sweeps/<recipe>-<hash of the grid>)")
     ClusterOptions.add_arguments(run)
     run.add_argument("--cpus-per-trial", type=float, default=1.0)
