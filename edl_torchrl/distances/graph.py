@@ -109,6 +109,23 @@ def check_provenance(distance, what: str, maze: Maze, states: Tensor | None, goa
         raise ValueError(f"this {what} was built for other goals than these")
 
 
+def save_distance(distance: nn.Module, path: str | Path, stem: str) -> Path:
+    """``<stem>.pt`` (the module's state on the CPU) and ``<stem>.json`` (its ``meta()``: what it was built for)
+    in ``path``."""
+    path = Path(path)
+    path.mkdir(parents=True, exist_ok=True)
+    torch.save({k: v.cpu() for k, v in distance.state_dict().items()}, path / f"{stem}.pt")
+    (path / f"{stem}.json").write_text(json.dumps(distance.meta(), indent=2))
+    return path
+
+
+def read_distance(path: str | Path, stem: str, device: torch.device) -> tuple[dict, dict]:
+    """What :func:`save_distance` wrote: the ``meta()`` record and the state, loaded onto ``device``."""
+    path = Path(path)
+    meta = json.loads((path / f"{stem}.json").read_text())
+    return meta, torch.load(path / f"{stem}.pt", map_location=device, weights_only=True)
+
+
 def _edge_lengths(nodes: Tensor, maze: Maze, step_limit: float) -> Tensor:
     """``[M, M]`` edge weights: Euclidean length where both one-step moves succeed, inf elsewhere, 0 on the diagonal."""
     m = nodes.shape[0]
@@ -274,11 +291,7 @@ class ExploredGraphDistance(nn.Module):
     # ------------------------------------------------------------------ persistence
     def save(self, path: str | Path) -> Path:
         """``graph_distance.pt`` (buffers) and ``graph_distance.json`` (what it was built for) in ``path``."""
-        path = Path(path)
-        path.mkdir(parents=True, exist_ok=True)
-        torch.save({k: v.cpu() for k, v in self.state_dict().items()}, path / "graph_distance.pt")
-        (path / "graph_distance.json").write_text(json.dumps(self.meta(), indent=2))
-        return path
+        return save_distance(self, path, "graph_distance")
 
     def meta(self) -> dict:
         return {"maze": self.maze_name, "fingerprint": self.fingerprint, "nodes": int(self.nodes.shape[0]),
@@ -289,9 +302,7 @@ class ExploredGraphDistance(nn.Module):
     def load(cls, path: str | Path, maze: Maze, states: Tensor | None = None,
              goals: Tensor | None = None) -> "ExploredGraphDistance":
         """Load a saved distance, refusing one built for another maze (or, given them, other states or goals)."""
-        path = Path(path)
-        meta = json.loads((path / "graph_distance.json").read_text())
-        state = torch.load(path / "graph_distance.pt", map_location=maze.device, weights_only=True)
+        meta, state = read_distance(path, "graph_distance", maze.device)
         distance = cls(state["nodes"], state["table"], maze, state["goals"], anchors=meta["anchors"],
                        step_limit=meta["step_limit"], fingerprint=meta["fingerprint"], maze_name=meta["maze"])
         distance.check_built_for(maze, states, goals)

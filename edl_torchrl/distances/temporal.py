@@ -20,7 +20,6 @@ explored set connects a goal to the start; ``--distance graph`` can.
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 
 import torch
@@ -28,7 +27,8 @@ from torch import Tensor, nn
 from tqdm.auto import tqdm
 
 from edl_torchrl.distances.graph import (DisconnectedGoalError, anchor_nodes, check_provenance,
-                                         farthest_point_sample, move_unseen_goals, states_fingerprint)
+                                         farthest_point_sample, move_unseen_goals, read_distance, save_distance,
+                                         states_fingerprint)
 from edl_torchrl.envs.maze import Maze
 from edl_torchrl.modules.representation import StateRepresentation
 from edl_torchrl.objectives.temporal_distance import TemporalDistanceLoss
@@ -172,11 +172,7 @@ class TemporalDistance(nn.Module):
     # ------------------------------------------------------------------ persistence
     def save(self, path: str | Path) -> Path:
         """``temporal_distance.pt`` (phi and buffers) and ``temporal_distance.json`` (what it was built for)."""
-        path = Path(path)
-        path.mkdir(parents=True, exist_ok=True)
-        torch.save({k: v.cpu() for k, v in self.state_dict().items()}, path / "temporal_distance.pt")
-        (path / "temporal_distance.json").write_text(json.dumps(self.meta(), indent=2))
-        return path
+        return save_distance(self, path, "temporal_distance")
 
     def meta(self) -> dict:
         return {"maze": self.maze_name, "fingerprint": self.fingerprint, "nodes": int(self.nodes.shape[0]),
@@ -188,9 +184,7 @@ class TemporalDistance(nn.Module):
     def load(cls, path: str | Path, maze: Maze, states: Tensor | None = None,
              goals: Tensor | None = None) -> "TemporalDistance":
         """Load a saved distance, refusing one built for another maze (or, given them, other states or goals)."""
-        path = Path(path)
-        meta = json.loads((path / "temporal_distance.json").read_text())
-        state = torch.load(path / "temporal_distance.pt", map_location=maze.device, weights_only=True)
+        meta, state = read_distance(path, "temporal_distance", maze.device)
         phi = StateRepresentation(2, meta["dim"], meta["hidden"], input_scale=meta["input_scale"], device=maze.device)
         distance = cls(phi, state["nodes"], maze, state["goals"], anchors=meta["anchors"],
                        step_limit=meta["step_limit"], fingerprint=meta["fingerprint"], maze_name=meta["maze"])
