@@ -5,8 +5,9 @@ states) and ``to_goal(states, goal_id) -> [*B]`` (the distance to one of the lay
 distance is one (:class:`EuclideanDistance`); :class:`ExploredGraphDistance` is the shortest path through a
 graph over explored states whose edges are single unobstructed env steps, so it goes around walls without
 ever reading the maze's wall table; :class:`TemporalDistance` is ``||phi(a) - phi(b)||`` with phi trained on
-explored transitions under METRA's step constraint (the general form: no graph). Rewards (``EDLSiblingRivalryReward(state_distance=...)``,
-:class:`~edl_torchrl.rewards.PotentialShaping`) and Sibling Rivalry's inclusion rule take one.
+explored transitions under METRA's step constraint (the general form: no graph). Rewards
+(``EDLSiblingRivalryReward(state_distance=...)``, :class:`~edl_torchrl.rewards.PotentialShaping`) and Sibling
+Rivalry's inclusion rule take one.
 """
 from edl_torchrl.distances.base import EuclideanDistance, StateDistance
 from edl_torchrl.distances.graph import DisconnectedGoalError, ExploredGraphDistance, farthest_point_sample

@@ -146,7 +146,8 @@ class TemporalDistance(nn.Module):
         return ~torch.isfinite(cost).any(dim=-1)
 
     def goals_on_explored(self, states: Tensor, max_shift: float = 0.5) -> tuple[Tensor, list[dict]]:
-        """As :meth:`ExploredGraphDistance.goals_on_explored <edl_torchrl.distances.ExploredGraphDistance.goals_on_explored>`."""
+        """Goals no explored state reaches in one step moved onto the nearest explored state within ``max_shift``,
+        as ``ExploredGraphDistance.goals_on_explored`` does; returns the goals and one record per move."""
         if self.goals.shape[0] == 0:
             return self.goals.clone(), []
         return move_unseen_goals(self.goals, self._unseen(self.goals), states, max_shift)
