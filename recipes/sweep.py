@@ -4,6 +4,7 @@
     python recipes/sweep.py run reverse_mi --seeds 0 1 --address head:6379 --storage s3://bucket/sweeps   # a cluster
     python recipes/sweep.py summarize runs/sweeps/edl_bottleneck-1a2b3c4d --epochs 10 50
     python recipes/sweep.py summarize runs/a runs/b --labels fixed per_seed --out runs/a_vs_b   # side by side
+    python recipes/sweep.py status runs/a runs/b          # which trials are done, where the others are, time left
 
 ``run``: one single-threaded trial per CPU (``ray.init()`` on this machine, or ``--address`` of a running
 Ray cluster); each trial writes the recipe's usual run directory ``<out>/<setting>/seed_<s>``. Flags after
@@ -20,6 +21,10 @@ bootstrap CI] (n) per setting, differences from the first setting, per-skill mea
 recipe evaluates goals: live skills, the first epoch all reach, the last epoch's count), ``summary.csv``,
 ``curves.png`` (per-epoch curves with CI bands) and ``skills.png`` (per-skill heat maps, mean over seeds) in
 the sweep directory; several directories are summarised side by side into ``--out``.
+
+``status``: per trial, finished (its time and main metrics), running (its stage or epoch, seconds per epoch
+and time left), stopped (rerun the sweep's command to resume it) or not started, and about how long the
+sweep has left; read from the files alone, so it works while the sweep runs and after it stopped.
 """
 from __future__ import annotations
 
@@ -27,8 +32,8 @@ import argparse
 import sys
 
 from edl_torchrl.cli import RECIPES
-from edl_torchrl.studies import (ClusterOptions, SweepError, SweepSpec, parse_grid, run_sweep, summarize_sweep,
-                                 summarize_sweeps)
+from edl_torchrl.studies import (ClusterOptions, SweepError, SweepSpec, parse_grid, render_status, run_sweep,
+                                 summarize_sweep, summarize_sweeps)
 
 
 def parse_args(argv: list[str]) -> argparse.Namespace:
@@ -56,6 +61,8 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     summarize.add_argument("--window", type=int, nargs=2, default=None, metavar=("FIRST", "LAST"),
                            help="also tabulate each per-epoch metric's minimum and mean over these epochs (whether a "
                                 "result held)")
+    status = commands.add_parser("status", help="which trials of sweeps are done, running or stopped, and time left")
+    status.add_argument("directories", nargs="+", metavar="directory")
     extra = []
     if "--" in argv:
         extra = argv[argv.index("--") + 1:]
@@ -74,6 +81,8 @@ def main(argv: list[str] | None = None) -> None:
             out = run_sweep(spec, args.out, cpus_per_trial=args.cpus_per_trial, gpus_per_trial=args.gpus_per_trial,
                             cluster=ClusterOptions.from_args(args))
             print(f"sweep: summary in {summarize_sweep(out, epochs=args.epochs_in_summary)}")
+        elif args.command == "status":
+            print(render_status(args.directories))
         elif len(args.directories) == 1 and args.out is None:
             print(summarize_sweep(args.directories[0], epochs=args.epochs, curves=args.curves,
                                   window=args.window).read_text())

@@ -6,7 +6,7 @@ import shutil
 import pytest
 
 from edl_torchrl.studies import (SweepError, SweepSpec, bootstrap_ci, bootstrap_difference, parse_grid, plan_trials,
-                                 run_sweep, summarize_sweep, summarize_sweeps)
+                                 run_sweep, summarize_sweep, summarize_sweeps, sweep_status)
 from edl_torchrl.studies.sweep import DONE_FILE
 
 TINY_MI = ("--maze", "square", "--epochs", "2", "--updates-per-epoch", "2", "--batch-episodes", "8", "--eval-rollouts", "2")
@@ -85,6 +85,9 @@ def test_sweep_on_ray_resumes_and_summarises(tmp_path):
     checkpoint = trials[1].run_dir / "checkpoint.pt"
     checkpoint_stamp = checkpoint.stat().st_mtime_ns
     (trials[1].run_dir / DONE_FILE).unlink()
+    status = sweep_status(out)  # read from the files: the first done, the second stopped after its last epoch
+    assert [(t.state, t.epochs_done, t.epochs) for t in status.trials] == [("finished", 0, None), ("stopped", 2, 2)]
+    assert "rerun its sweep command to resume" in status.render()
     run_sweep(spec, out)
     assert (trials[0].run_dir / "metrics.json").stat().st_mtime_ns == stamp
     assert trials[1].finished and checkpoint.stat().st_mtime_ns == checkpoint_stamp  # resumed after its last epoch

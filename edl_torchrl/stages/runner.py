@@ -28,7 +28,7 @@ from typing import Any, TypeVar
 from edl_torchrl.utils.run import RefusedError, RunDir, to_jsonable
 
 __all__ = ["ADDED_SETTINGS", "BUDGETS", "LOCK_FILE", "NOT_RESULT_SETTINGS", "PRELUDE_FILES", "RunLockedError", "RunMismatchError",
-           "StageRunner"]
+           "StageRunner", "lock_holder"]
 
 T = TypeVar("T")
 
@@ -216,6 +216,18 @@ def _alive(holder: dict) -> bool:
     except PermissionError:
         return True
     return True
+
+
+def lock_holder(path: str | os.PathLike) -> dict | None:
+    """The pid and host of the live process holding run directory ``path``'s lock; None when no process holds
+    it or its holder has died. An unreadable lock (being written) counts as held, as :func:`_acquire_lock` has it."""
+    file = Path(path) / LOCK_FILE
+    if not file.exists():
+        return None
+    holder = _lock_holder(file)
+    if holder is None:
+        return {"pid": None, "host": None}
+    return holder if _alive(holder) else None
 
 
 def _acquire_lock(path: Path) -> Path:

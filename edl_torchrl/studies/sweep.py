@@ -313,7 +313,7 @@ def _ray_trial(config: dict) -> None:
                         period=trial["sync_period"])
     with mirror:
         seconds = run_trial_process(script, [*trial["argv"], "--out", str(run_dir)], run_dir, cwd=cwd, record=record)
-    scalars = _final_scalars(run_dir)
+    scalars = final_scalars(run_dir)
     if storage is not None:
         shutil.rmtree(run_dir, ignore_errors=True)  # all of it is in storage: the node's disk is not its home
     tune.report({"trial_seconds": seconds, **scalars})
@@ -324,7 +324,8 @@ def _trial_dirname(trial) -> str:
     return f"{_slug(trial.config['trial']['key'])}_{trial.trial_id}"
 
 
-def _final_scalars(run_dir: Path) -> dict[str, float]:
+def final_scalars(run_dir: Path) -> dict[str, float]:
+    """The numbers of a finished run's final evaluation (``metrics.json``'s ``evaluation``, else ``final``)."""
     try:
         metrics = json.loads((run_dir / "metrics.json").read_text())
     except (OSError, json.JSONDecodeError):
@@ -358,11 +359,11 @@ class _Progress:
         eta = ""
         if remaining and self.durations:
             mean = sum(self.durations) / len(self.durations)
-            eta = f"; ETA {_minutes(math.ceil(remaining / self.concurrency) * mean)}"
+            eta = f"; ETA {minutes(math.ceil(remaining / self.concurrency) * mean)}"
         result = trial.last_result or {}
         shown = ", ".join(f"{k} {result[k]:.3g}" for k in ("cell_coverage", "skills_outside_by_mean",
                                                             "skills_reaching_goal", "mean_return") if k in result)
-        status = "FAILED (see its trial.log)" if error else f"{_minutes(seconds)}{', ' + shown if shown else ''}"
+        status = "FAILED (see its trial.log)" if error else f"{minutes(seconds)}{', ' + shown if shown else ''}"
         print(f"{self.name}: {self.done}/{self.total} done | {label}: {status}{eta}", flush=True)
 
     def callback(self):
@@ -385,7 +386,8 @@ class _Progress:
         return Callback()
 
 
-def _minutes(seconds: float) -> str:
+def minutes(seconds: float) -> str:
+    """``seconds`` as a short duration: ``42 s``, ``29.2 min``."""
     return f"{seconds / 60:.1f} min" if seconds >= 60 else f"{seconds:.0f} s"
 
 

@@ -1,0 +1,178 @@
+"""Where a sweep stands, read from its run directories alone: which trials are finished, running, stopped or
+not started, each running trial's stage and epoch, and about how long is left.
+
+It reads files only (``sweep.json``, each trial's ``trial_done.json``, ``run.lock``, ``stages.json``,
+``config.json`` and ``metrics.json``), so it works while the sweep runs, after it was stopped, and on a copy
+fetched from a cluster's storage. ``python recipes/sweep.py status DIR`` prints it.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from edl_torchrl.stages.runner import lock_holder
+from edl_torchrl.studies.sweep import (DONE_FILE, SPEC_FILE, SweepError, SweepSpec, final_scalars, minutes,
+                                       plan_trials)
+
+__all__ = ["SweepStatus", "TrialStatus", "render_status", "sweep_status", "trial_status"]
+
+#: How many of the last epochs the time per epoch is averaged over.
+RECENT_EPOCHS = 5
+#: Final metrics shown beside a finished trial, when its recipe has them.
+SHOWN_METRICS = ("cell_coverage", "skills_outside_by_mean", "skills_reaching_goal", "mean_return")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrialStatus:
+    """One trial's state: ``finished``, ``running`` (a live process holds its lock), ``stopped`` (started, no
+    live process: rerun the sweep's command to resume it) or ``not started``."""
+
+    label: str
+    state: str
+    stage: str = ""
+    epochs_done: int = 0
+    epochs: int | None = None
+    seconds_per_epoch: float | None = None
+    seconds: float | None = None
+    shown: tuple[tuple[str, float], ...] = ()
+
+    @property
+    def seconds_left(self) -> float | None:
+        """The unfinished epochs at the recent time per epoch (None before the first epoch or without a budget)."""
+        if self.state == "finished":
+            return 0.0
+        if self.seconds_per_epoch is None or self.epochs is None:
+            return None
+        return max(0, self.epochs - self.epochs_done) * self.seconds_per_epoch
+
+    def line(self) -> str:
+        parts = [f"{self.label:<24}", f"{self.state:<11}"]
+        if self.state == "finished":
+            parts.append(minutes(self.seconds) if self.seconds is not None else "")
+            parts.append(", ".join(f"{k} {v:.3g}" for k, v in self.shown))
+        elif self.state != "not started":
+            budget = f"/{self.epochs}" if self.epochs is not None else ""
+            parts.append(f"epoch {self.epochs_done}{budget}" if self.epochs_done else self.stage)
+            if self.seconds_per_epoch is not None:
+                parts.append(f"{self.seconds_per_epoch:.1f} s/epoch")
+            if self.seconds_left is not None:
+                parts.append(f"{minutes(self.seconds_left)} left")
+        return "  ".join(p for p in parts if p).rstrip()
+
+
+def trial_status(run_dir: str | Path, label: str | None = None) -> TrialStatus:
+    """The state of the trial whose run directory is ``run_dir`` (missing or partial files are read as far as
+    they go: a trial is never refused for how far it got)."""
+    run_dir = Path(run_dir)
+    label = label or run_dir.name
+    if (run_dir / DONE_FILE).exists():
+        done = _read(run_dir / DONE_FILE)
+        scalars = final_scalars(run_dir)
+        return TrialStatus(label, "finished", seconds=done.get("seconds"),
+                           shown=tuple((k, scalars[k]) for k in SHOWN_METRICS if k in scalars))
+    if not (run_dir / "config.json").exists():
+        state = "running" if lock_holder(run_dir) else "not started"
+        return TrialStatus(label, state, stage="starting")
+    per_epoch = _read(run_dir / "metrics.json").get("per_epoch") or {}
+    times = [t for t in per_epoch.get("epoch_time", []) if isinstance(t, (int, float))]
+    recent = times[-RECENT_EPOCHS:]
+    return TrialStatus(label, "running" if lock_holder(run_dir) else "stopped", stage=_stage(run_dir, bool(times)),
+                       epochs_done=len(per_epoch.get("epoch", [])), epochs=_epoch_budget(_read(run_dir / "config.json")),
+                       seconds_per_epoch=sum(recent) / len(recent) if recent else None)
+
+
+def _read(path: Path) -> dict:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def _stage(run_dir: Path, learning: bool) -> str:
+    """``learn`` once an epoch is recorded, else the stages done so far (``after discover``)."""
+    if learning:
+        return "learn"
+    done = [name for name, info in _read(run_dir / "stages.json").items() if isinstance(info, dict) and info.get("done")]
+    return f"after {done[-1]}" if done else "starting"
+
+
+def _epoch_budget(config: dict) -> int | None:
+    """The training stage's ``epochs`` from ``config.json`` (its ``learn``, ``metra``, ``smm``... section)."""
+    for name, section in config.items():
+        if name not in ("run", "inputs") and isinstance(section, dict) and isinstance(section.get("epochs"), int):
+            return section["epochs"]
+    return None
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepStatus:
+    """Every planned trial of one sweep directory, and the time left at the concurrency it is running with."""
+
+    directory: Path
+    recipe: str
+    trials: tuple[TrialStatus, ...]
+
+    def count(self, state: str) -> int:
+        return sum(t.state == state for t in self.trials)
+
+    @property
+    def seconds_left(self) -> float | None:
+        """About how long until every trial is done: the running and stopped trials' remaining epochs (a stopped
+        trial resumes where it stopped), the trials not started at the mean duration of the finished ones (before
+        any has finished: the running ones' epochs at their time per epoch), as many at a time as are running
+        now. None when nothing gives a duration yet."""
+        started = [t for t in self.trials if t.state in ("running", "stopped")]
+        running = [t for t in started if t.state == "running"]
+        finished = [t.seconds for t in self.trials if t.state == "finished" and t.seconds]
+        durations = finished or [t.epochs * t.seconds_per_epoch for t in running if t.seconds_left is not None]
+        each = sum(durations) / len(durations) if durations else None
+        left = [each if t.seconds_left is None and t.state == "stopped" else t.seconds_left for t in started]
+        left += [each] * sum(t.state == "not started" for t in self.trials)
+        if None in left:
+            return None
+        return sum(left) / max(1, len(running))
+
+    def render(self) -> str:
+        counts = ", ".join(f"{self.count(s)} {s}" for s in ("finished", "running", "stopped", "not started")
+                           if self.count(s))
+        left = self.seconds_left
+        if self.count("finished") == len(self.trials):
+            tail = ""
+        elif left is None:
+            tail = "; time left unknown until a trial has run an epoch"
+        elif not self.count("running"):
+            tail = f"; stopped: rerun its sweep command to resume (about {minutes(left)} of trials left)"
+        else:
+            tail = f"; about {minutes(left)} left at {self.count('running')} at a time"
+        n = len(self.trials)
+        lines = [f"{self.directory} ({self.recipe}, {n} trial{'' if n == 1 else 's'}): {counts}{tail}"]
+        return "\n".join([*lines, *(f"  {t.line()}" for t in self.trials)])
+
+
+def sweep_status(directory: str | Path) -> SweepStatus:
+    """The status of the sweep in ``directory`` (refused when it holds no ``sweep.json``)."""
+    directory = Path(directory)
+    spec_file = directory / SPEC_FILE
+    if not spec_file.exists():
+        raise SweepError(f"{directory} is not a sweep directory (no {SPEC_FILE}); give the --out of a sweep")
+    spec = SweepSpec.from_json(_read(spec_file) or _refuse(spec_file))
+    trials = plan_trials(spec, directory)
+    return SweepStatus(directory, spec.recipe, tuple(trial_status(t.run_dir, _label(t, directory)) for t in trials))
+
+
+def _refuse(path: Path) -> Any:
+    raise SweepError(f"{path} cannot be read: is the directory a copy in progress?")
+
+
+def _label(trial, directory: Path) -> str:
+    return str(trial.run_dir.relative_to(directory))
+
+
+def render_status(directories: Sequence[str | Path]) -> str:
+    """The status of each sweep directory, one block each."""
+    return "\n\n".join(sweep_status(d).render() for d in directories)
+
