@@ -81,7 +81,7 @@ def test_before_any_epoch_the_stage_is_shown_and_the_time_left_is_unknown(tmp_pa
     status = sweep_status(out)
     assert status.trials[0].stage == "after explore" and status.seconds_left is None
     assert "time left unknown until a trial has run an epoch" in status.render()
-    assert "default/seed_0            running      after explore" in status.render()
+    assert "default/seed_0  running      after explore" in status.render()
 
 
 def test_the_command_prints_it_and_refuses_a_directory_that_is_no_sweep(tmp_path):

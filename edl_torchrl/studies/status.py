@@ -48,8 +48,9 @@ class TrialStatus:
             return None
         return max(0, self.epochs - self.epochs_done) * self.seconds_per_epoch
 
-    def line(self) -> str:
-        parts = [f"{self.label:<24}", f"{self.state:<11}"]
+    def line(self, width: int = 24) -> str:
+        """One line: label (padded to ``width``), state, then time and metrics, or epoch and time left."""
+        parts = [f"{self.label:<{width}}", f"{self.state:<11}"]
         if self.state == "finished":
             parts.append(minutes(self.seconds) if self.seconds is not None else "")
             parts.append(", ".join(f"{k} {v:.3g}" for k, v in self.shown))
@@ -123,12 +124,12 @@ class SweepStatus:
     def seconds_left(self) -> float | None:
         """About how long until every trial is done: the running and stopped trials' remaining epochs (a stopped
         trial resumes where it stopped), the trials not started at the mean duration of the finished ones (before
-        any has finished: the running ones' epochs at their time per epoch), as many at a time as are running
+        any has finished: the started ones' epochs at their time per epoch), as many at a time as are running
         now. None when nothing gives a duration yet."""
         started = [t for t in self.trials if t.state in ("running", "stopped")]
         running = [t for t in started if t.state == "running"]
         finished = [t.seconds for t in self.trials if t.state == "finished" and t.seconds]
-        durations = finished or [t.epochs * t.seconds_per_epoch for t in running if t.seconds_left is not None]
+        durations = finished or [t.epochs * t.seconds_per_epoch for t in started if t.seconds_left is not None]
         each = sum(durations) / len(durations) if durations else None
         left = [each if t.seconds_left is None and t.state == "stopped" else t.seconds_left for t in started]
         left += [each] * sum(t.state == "not started" for t in self.trials)
@@ -150,7 +151,8 @@ class SweepStatus:
             tail = f"; about {minutes(left)} left at {self.count('running')} at a time"
         n = len(self.trials)
         lines = [f"{self.directory} ({self.recipe}, {n} trial{'' if n == 1 else 's'}): {counts}{tail}"]
-        return "\n".join([*lines, *(f"  {t.line()}" for t in self.trials)])
+        width = max(len(t.label) for t in self.trials)
+        return "\n".join([*lines, *(f"  {t.line(width)}" for t in self.trials)])
 
 
 def sweep_status(directory: str | Path) -> SweepStatus:
