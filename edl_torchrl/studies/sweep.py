@@ -564,7 +564,7 @@ def run_sweeps(sweeps, *, address: str | None = None, cpus_per_trial: float = 1.
     total = sum(len(trials) for _, trials, _, _ in plans)
     pending = [(spec, out, t, storage) for (spec, _), (out, trials, _, storage) in zip(sweeps, plans)
                for t in trials if not t.finished]
-    intro = (f"{name}: {', '.join(sorted({spec.recipe for spec, _ in sweeps}))}, {total} trials "
+    intro = (f"{name}: {', '.join(sorted({spec.recipe for spec, _ in sweeps}))}, {total} trial{'' if total == 1 else 's'} "
              f"({total - len(pending)} already finished)")
     if not pending:
         print(intro, flush=True)
