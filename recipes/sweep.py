@@ -5,6 +5,7 @@
     python recipes/sweep.py summarize runs/sweeps/edl_bottleneck-1a2b3c4d --epochs 10 50
     python recipes/sweep.py summarize runs/a runs/b --labels fixed per_seed --out runs/a_vs_b   # side by side
     python recipes/sweep.py status runs/a runs/b          # which trials are done, where the others are, time left
+    python recipes/sweep.py status runs --brief           # one line for every sweep under runs/
 
 ``run``: one single-threaded trial per CPU (``ray.init()`` on this machine, or ``--address`` of a running
 Ray cluster); each trial writes the recipe's usual run directory ``<out>/<setting>/seed_<s>``. Flags after
@@ -62,7 +63,9 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
                            help="also tabulate each per-epoch metric's minimum and mean over these epochs (whether a "
                                 "result held)")
     status = commands.add_parser("status", help="which trials of sweeps are done, running or stopped, and time left")
-    status.add_argument("directories", nargs="+", metavar="directory")
+    status.add_argument("directories", nargs="+", metavar="directory",
+                        help="sweep directories, or directories holding sweeps (every sweep below is shown)")
+    status.add_argument("--brief", action="store_true", help="one line per sweep")
     extra = []
     if "--" in argv:
         extra = argv[argv.index("--") + 1:]
@@ -82,7 +85,7 @@ def main(argv: list[str] | None = None) -> None:
                             cluster=ClusterOptions.from_args(args))
             print(f"sweep: summary in {summarize_sweep(out, epochs=args.epochs_in_summary)}")
         elif args.command == "status":
-            print(render_status(args.directories))
+            print(render_status(args.directories, brief=args.brief))
         elif len(args.directories) == 1 and args.out is None:
             print(summarize_sweep(args.directories[0], epochs=args.epochs, curves=args.curves,
                                   window=args.window).read_text())

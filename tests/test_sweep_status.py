@@ -84,13 +84,23 @@ def test_before_any_epoch_the_stage_is_shown_and_the_time_left_is_unknown(tmp_pa
     assert "default/seed_0  running      after explore" in status.render()
 
 
-def test_the_command_prints_it_and_refuses_a_directory_that_is_no_sweep(tmp_path):
-    out = tmp_path / "sweep"
-    out.mkdir()
-    (out / SPEC_FILE).write_text(json.dumps(SweepSpec("reverse_mi", seeds=(3,), extra=EXTRA).to_json()))
-    shown = subprocess.run([sys.executable, str(SWEEP), "status", str(out)], capture_output=True, text=True)
+def test_the_command_prints_it_for_every_sweep_below_a_directory_and_refuses_one_without_sweeps(tmp_path):
+    for name, seeds in (("b", (3,)), ("a", (0, 1))):
+        out = tmp_path / "results" / name
+        out.mkdir(parents=True)
+        (out / SPEC_FILE).write_text(json.dumps(SweepSpec("reverse_mi", seeds=seeds, extra=EXTRA).to_json()))
+    shown = subprocess.run([sys.executable, str(SWEEP), "status", str(tmp_path / "results" / "b")],
+                           capture_output=True, text=True)
     assert shown.returncode == 0 and "(reverse_mi, 1 trial): 1 not started" in shown.stdout
-    refused = subprocess.run([sys.executable, str(SWEEP), "status", str(tmp_path)], capture_output=True, text=True)
-    assert refused.returncode == 1 and "is not a sweep directory (no sweep.json)" in refused.stderr
+    assert "default/seed_3  not started" in shown.stdout
+    tree = subprocess.run([sys.executable, str(SWEEP), "status", str(tmp_path / "results"), "--brief"],
+                          capture_output=True, text=True)
+    assert tree.returncode == 0 and tree.stdout.splitlines() == [
+        f"{tmp_path / 'results' / 'a'} (reverse_mi, 2 trials): 2 not started; time left unknown until a trial has run an epoch",
+        f"{tmp_path / 'results' / 'b'} (reverse_mi, 1 trial): 1 not started; time left unknown until a trial has run an epoch"]
+    (tmp_path / "empty").mkdir()
+    refused = subprocess.run([sys.executable, str(SWEEP), "status", str(tmp_path / "empty")], capture_output=True,
+                             text=True)
+    assert refused.returncode == 1 and "is not a sweep directory (no sweep.json) and holds none" in refused.stderr
     with pytest.raises(SweepError, match="not a sweep directory"):
         sweep_status(tmp_path / "missing")

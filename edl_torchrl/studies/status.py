@@ -17,7 +17,7 @@ from edl_torchrl.stages.runner import lock_holder
 from edl_torchrl.studies.sweep import (DONE_FILE, SPEC_FILE, SweepError, SweepSpec, final_scalars, minutes,
                                        plan_trials)
 
-__all__ = ["SweepStatus", "TrialStatus", "render_status", "sweep_status", "trial_status"]
+__all__ = ["SweepStatus", "TrialStatus", "render_status", "sweep_directories", "sweep_status", "trial_status"]
 
 #: How many of the last epochs the time per epoch is averaged over.
 RECENT_EPOCHS = 5
@@ -123,15 +123,15 @@ class SweepStatus:
     @property
     def seconds_left(self) -> float | None:
         """About how long until every trial is done: the running and stopped trials' remaining epochs (a stopped
-        trial resumes where it stopped), the trials not started at the mean duration of the finished ones (before
-        any has finished: the started ones' epochs at their time per epoch), as many at a time as are running
-        now. None when nothing gives a duration yet."""
+        trial resumes where it stopped; one before its first epoch counts as a whole trial), the trials not
+        started at the mean duration of the finished ones (before any has finished: the started ones' epochs at
+        their time per epoch), as many at a time as are running now. None when nothing gives a duration yet."""
         started = [t for t in self.trials if t.state in ("running", "stopped")]
         running = [t for t in started if t.state == "running"]
         finished = [t.seconds for t in self.trials if t.state == "finished" and t.seconds]
         durations = finished or [t.epochs * t.seconds_per_epoch for t in started if t.seconds_left is not None]
         each = sum(durations) / len(durations) if durations else None
-        left = [each if t.seconds_left is None and t.state == "stopped" else t.seconds_left for t in started]
+        left = [each if t.seconds_left is None else t.seconds_left for t in started]  # before its first epoch
         left += [each] * sum(t.state == "not started" for t in self.trials)
         if None in left:
             return None
@@ -174,7 +174,19 @@ def _label(trial, directory: Path) -> str:
     return str(trial.run_dir.relative_to(directory))
 
 
-def render_status(directories: Sequence[str | Path]) -> str:
-    """The status of each sweep directory, one block each."""
-    return "\n\n".join(sweep_status(d).render() for d in directories)
+def sweep_directories(path: str | Path) -> list[Path]:
+    """``path`` itself when it holds a sweep, else every sweep directory below it (a results tree such as
+    ``runs/``); refused when there is none."""
+    path = Path(path)
+    if (path / SPEC_FILE).exists():
+        return [path]
+    found = sorted(p.parent for p in path.rglob(SPEC_FILE) if "_ray" not in p.relative_to(path).parts)
+    if not found:
+        raise SweepError(f"{path} is not a sweep directory (no {SPEC_FILE}) and holds none; give the --out of a sweep")
+    return found
 
+
+def render_status(paths: Sequence[str | Path], brief: bool = False) -> str:
+    """The status of each sweep directory in or below ``paths``, one block each (``brief``: one line each)."""
+    statuses = [sweep_status(d) for p in paths for d in sweep_directories(p)]
+    return ("\n" if brief else "\n\n").join(s.render().splitlines()[0] if brief else s.render() for s in statuses)
