@@ -11,7 +11,7 @@ import dataclasses
 import json
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import NoReturn
 
 from edl_torchrl.stages.runner import lock_holder
 from edl_torchrl.studies.sweep import (DONE_FILE, SPEC_FILE, SweepError, SweepSpec, final_scalars, minutes,
@@ -166,7 +166,7 @@ def sweep_status(directory: str | Path) -> SweepStatus:
     return SweepStatus(directory, spec.recipe, tuple(trial_status(t.run_dir, _label(t, directory)) for t in trials))
 
 
-def _refuse(path: Path) -> Any:
+def _refuse(path: Path) -> NoReturn:
     raise SweepError(f"{path} cannot be read: is the directory a copy in progress?")
 
 
