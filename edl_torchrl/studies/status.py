@@ -14,15 +14,13 @@ from pathlib import Path
 from typing import NoReturn
 
 from edl_torchrl.stages.runner import lock_holder
-from edl_torchrl.studies.sweep import (DONE_FILE, SPEC_FILE, SweepError, SweepSpec, final_scalars, minutes,
-                                       plan_trials)
+from edl_torchrl.studies.sweep import (DONE_FILE, SHOWN_METRICS, SPEC_FILE, SweepError, SweepSpec, final_scalars,
+                                       minutes, plan_trials)
 
 __all__ = ["SweepStatus", "TrialStatus", "render_status", "sweep_directories", "sweep_status", "trial_status"]
 
 #: How many of the last epochs the time per epoch is averaged over.
 RECENT_EPOCHS = 5
-#: Final metrics shown beside a finished trial, when its recipe has them.
-SHOWN_METRICS = ("cell_coverage", "skills_outside_by_mean", "skills_reaching_goal", "mean_return")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -137,7 +135,8 @@ class SweepStatus:
             return None
         return sum(left) / max(1, len(running))
 
-    def render(self) -> str:
+    def header(self) -> str:
+        """One line: the directory, its recipe, how many trials are in each state and the time left."""
         counts = ", ".join(f"{self.count(s)} {s}" for s in ("finished", "running", "stopped", "not started")
                            if self.count(s))
         left = self.seconds_left
@@ -150,9 +149,12 @@ class SweepStatus:
         else:
             tail = f"; about {minutes(left)} left at {self.count('running')} at a time"
         n = len(self.trials)
-        lines = [f"{self.directory} ({self.recipe}, {n} trial{'' if n == 1 else 's'}): {counts}{tail}"]
+        return f"{self.directory} ({self.recipe}, {n} trial{'' if n == 1 else 's'}): {counts}{tail}"
+
+    def render(self) -> str:
+        """The header, then one line per trial."""
         width = max(len(t.label) for t in self.trials)
-        return "\n".join([*lines, *(f"  {t.line(width)}" for t in self.trials)])
+        return "\n".join([self.header(), *(f"  {t.line(width)}" for t in self.trials)])
 
 
 def sweep_status(directory: str | Path) -> SweepStatus:
@@ -163,15 +165,12 @@ def sweep_status(directory: str | Path) -> SweepStatus:
         raise SweepError(f"{directory} is not a sweep directory (no {SPEC_FILE}); give the --out of a sweep")
     spec = SweepSpec.from_json(_read(spec_file) or _refuse(spec_file))
     trials = plan_trials(spec, directory)
-    return SweepStatus(directory, spec.recipe, tuple(trial_status(t.run_dir, _label(t, directory)) for t in trials))
+    return SweepStatus(directory, spec.recipe,
+                       tuple(trial_status(t.run_dir, str(t.run_dir.relative_to(directory))) for t in trials))
 
 
 def _refuse(path: Path) -> NoReturn:
     raise SweepError(f"{path} cannot be read: is the directory a copy in progress?")
-
-
-def _label(trial, directory: Path) -> str:
-    return str(trial.run_dir.relative_to(directory))
 
 
 def sweep_directories(path: str | Path) -> list[Path]:
@@ -189,4 +188,4 @@ def sweep_directories(path: str | Path) -> list[Path]:
 def render_status(paths: Sequence[str | Path], brief: bool = False) -> str:
     """The status of each sweep directory in or below ``paths``, one block each (``brief``: one line each)."""
     statuses = [sweep_status(d) for p in paths for d in sweep_directories(p)]
-    return ("\n" if brief else "\n\n").join(s.render().splitlines()[0] if brief else s.render() for s in statuses)
+    return ("\n" if brief else "\n\n").join(s.header() if brief else s.render() for s in statuses)

@@ -51,6 +51,8 @@ LOG_FILE = "trial.log"
 SEED_PLACEHOLDER = "{seed}"
 #: Flags the sweep sets itself on every trial.
 RESERVED_FLAGS = ("--seed", "--out", "--no-progress")
+#: Final metrics shown beside a finished trial (its progress line, ``status``), when its recipe has them.
+SHOWN_METRICS = ("cell_coverage", "skills_outside_by_mean", "skills_reaching_goal", "mean_return")
 RECIPES_DIR = PROJECT_ROOT / "recipes"
 
 
@@ -361,8 +363,7 @@ class _Progress:
             mean = sum(self.durations) / len(self.durations)
             eta = f"; ETA {minutes(math.ceil(remaining / self.concurrency) * mean)}"
         result = trial.last_result or {}
-        shown = ", ".join(f"{k} {result[k]:.3g}" for k in ("cell_coverage", "skills_outside_by_mean",
-                                                            "skills_reaching_goal", "mean_return") if k in result)
+        shown = ", ".join(f"{k} {result[k]:.3g}" for k in SHOWN_METRICS if k in result)
         status = "FAILED (see its trial.log)" if error else f"{minutes(seconds)}{', ' + shown if shown else ''}"
         print(f"{self.name}: {self.done}/{self.total} done | {label}: {status}{eta}", flush=True)
 
