@@ -6,6 +6,7 @@
     python recipes/sweep.py summarize runs/a runs/b --labels fixed per_seed --out runs/a_vs_b   # side by side
     python recipes/sweep.py status runs/a runs/b          # which trials are done, where the others are, time left
     python recipes/sweep.py status runs --brief           # one line for every sweep under runs/
+    python recipes/sweep.py archive runs/a --out docs/results/data/a   # what summarize reads, small enough to keep
 
 ``run``: one single-threaded trial per CPU (``ray.init()`` on this machine, or ``--address`` of a running
 Ray cluster); each trial writes the recipe's usual run directory ``<out>/<setting>/seed_<s>``. Flags after
@@ -26,6 +27,11 @@ the sweep directory; several directories are summarised side by side into ``--ou
 ``status``: per trial, finished (its time and main metrics), running (its stage or epoch, seconds per epoch
 and time left), stopped (rerun the sweep's command to resume it) or not started, and about how long the
 sweep has left; read from the files alone, so it works while the sweep runs and after it stopped.
+
+``archive``: each finished trial's ``metrics.json``, ``config.json`` and ``trial_done.json`` (floats rounded
+to ``--digits`` significant digits) copied into ``--out``, laid out as the sweep, so that ``summarize`` and
+``status`` read it after the run directories are gone; archiving another sweep directory of the same recipe,
+grid and flags into the same ``--out`` adds its seeds (trials already there are kept).
 """
 from __future__ import annotations
 
@@ -33,8 +39,8 @@ import argparse
 import sys
 
 from edl_torchrl.cli import RECIPES
-from edl_torchrl.studies import (ClusterOptions, SweepError, SweepSpec, parse_grid, render_status, run_sweep,
-                                 summarize_sweep, summarize_sweeps)
+from edl_torchrl.studies import (ClusterOptions, SweepError, SweepSpec, archive_sweep, parse_grid, render_status,
+                                 run_sweep, summarize_sweep, summarize_sweeps)
 
 
 def parse_args(argv: list[str]) -> argparse.Namespace:
@@ -66,6 +72,11 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     status.add_argument("directories", nargs="+", metavar="directory",
                         help="sweep directories, or directories holding sweeps (every sweep below is shown)")
     status.add_argument("--brief", action="store_true", help="one line per sweep")
+    archive = commands.add_parser("archive", help="copy a sweep's results (not its checkpoints) where summarize reads "
+                                                  "them after the runs are gone")
+    archive.add_argument("directory", help="a sweep directory")
+    archive.add_argument("--out", required=True, help="the archive (new, or an archive of the same sweep: seeds add)")
+    archive.add_argument("--digits", type=int, default=5, help="significant digits kept of every float")
     extra = []
     if "--" in argv:
         extra = argv[argv.index("--") + 1:]
@@ -86,6 +97,8 @@ def main(argv: list[str] | None = None) -> None:
             print(f"sweep: summary in {summarize_sweep(out, epochs=args.epochs_in_summary)}")
         elif args.command == "status":
             print(render_status(args.directories, brief=args.brief))
+        elif args.command == "archive":
+            print(f"sweep: {archive_sweep(args.directory, args.out, digits=args.digits).summary()}")
         elif len(args.directories) == 1 and args.out is None:
             print(summarize_sweep(args.directories[0], epochs=args.epochs, curves=args.curves,
                                   window=args.window).read_text())
