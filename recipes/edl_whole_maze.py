@@ -4,7 +4,7 @@
     python recipes/edl_whole_maze.py --maze tree --epochs 20 --seed 1
     python recipes/edl_whole_maze.py --centroids docs/anchors/original_bottleneck_run1_centroids.json
     python recipes/edl_whole_maze.py --shaping 0          # the graph distance in Sibling Rivalry only
-    python recipes/edl_whole_maze.py --num-skills 30      # enough skills to cover the maze
+    python recipes/edl_whole_maze.py --num-skills 40 --restart-dead-codes   # enough skills to cover the maze
     python recipes/edl_whole_maze.py --num-skills 40 --grow-skills 10   # 10 at a time, nearest first
     python recipes/edl_whole_maze.py --max-importance-ratio 0   # PPO's ratio uncapped, as the original
 
