@@ -90,6 +90,10 @@ def test_bad_archives_are_refused_before_anything_is_written(tmp_path):
     with pytest.raises(SweepError, match="digits must be at least 3"):
         archive_sweep(tmp_path / "runs" / "a", tmp_path / "elsewhere", digits=2)
     assert not (tmp_path / "elsewhere").exists()
+    (tmp_path / "archive" / ARCHIVE_NOTE).write_text("{not json")
+    with pytest.raises(SweepError, match="cannot be read"):
+        archive_sweep(tmp_path / "runs" / "a", tmp_path / "archive")
+    (tmp_path / "archive" / ARCHIVE_NOTE).write_text("{}")
     assert json.loads((tmp_path / "archive" / SPEC_FILE).read_text())["extra"] == list(EXTRA)
 
 

@@ -79,7 +79,11 @@ def _archive_spec(spec: SweepSpec, out: Path) -> tuple[SweepSpec | None, dict]:
     if stored.identity() != spec.identity():
         raise SweepError(f"{out} archives another sweep ({stored.identity()}), not {spec.identity()}; use another "
                          "--out")
-    return stored, json.loads((out / ARCHIVE_NOTE).read_text())
+    try:
+        note = json.loads((out / ARCHIVE_NOTE).read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise SweepError(f"{out / ARCHIVE_NOTE} cannot be read ({err}); is the archive a copy in progress?") from None
+    return stored, note
 
 
 def archive_sweep(directory: str | Path, out: str | Path, digits: int = 5) -> ArchiveReport:
