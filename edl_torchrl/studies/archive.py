@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from edl_torchrl.studies.sweep import DONE_FILE, SPEC_FILE, SweepError, SweepSpec, plan_trials
+from edl_torchrl.studies.sweep import DONE_FILE, SPEC_FILE, SweepError, SweepSpec, plan_trials, read_spec
 
 __all__ = ["ARCHIVE_NOTE", "ARCHIVED_FILES", "ArchiveReport", "archive_sweep", "round_floats"]
 
@@ -59,15 +59,6 @@ def round_floats(value: Any, digits: int) -> Any:
     return value
 
 
-def _read_spec(directory: Path) -> SweepSpec:
-    try:
-        return SweepSpec.from_json(json.loads((directory / SPEC_FILE).read_text()))
-    except FileNotFoundError:
-        raise SweepError(f"{directory} is not a sweep directory (no {SPEC_FILE})") from None
-    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
-        raise SweepError(f"{directory / SPEC_FILE} is not a sweep record ({err})") from None
-
-
 def _archive_spec(spec: SweepSpec, out: Path) -> tuple[SweepSpec | None, dict]:
     """The spec and note already in ``out`` (None, {} for a new archive); refuses another sweep's archive, and a
     directory that is not an archive."""
@@ -75,7 +66,7 @@ def _archive_spec(spec: SweepSpec, out: Path) -> tuple[SweepSpec | None, dict]:
         return None, {}
     if not (out / ARCHIVE_NOTE).exists():
         raise SweepError(f"{out} exists and is not a sweep archive (no {ARCHIVE_NOTE}); use another --out")
-    stored = _read_spec(out)
+    stored = read_spec(out)
     if stored.identity() != spec.identity():
         raise SweepError(f"{out} archives another sweep ({stored.identity()}), not {spec.identity()}; use another "
                          "--out")
@@ -94,7 +85,7 @@ def archive_sweep(directory: str | Path, out: str | Path, digits: int = 5) -> Ar
     directory, out = Path(directory), Path(out)
     if digits < 3:
         raise SweepError(f"digits must be at least 3 (tables print 2 decimals), got {digits}")
-    spec = _read_spec(directory)
+    spec = read_spec(directory)
     stored, note = _archive_spec(spec, out)
     kept = {t.label: t for t in plan_trials(stored, out)} if stored is not None else {}
     added, unfinished, already, seeds = [], [], [], list(stored.seeds if stored is not None else ())
@@ -104,9 +95,10 @@ def archive_sweep(directory: str | Path, out: str | Path, digits: int = 5) -> Ar
         elif not trial.finished:
             unfinished.append(trial.label)
         else:
-            _copy_trial(trial.run_dir, out / trial.run_dir.relative_to(directory), digits)
-            note.setdefault("trials", {})[str(trial.run_dir.relative_to(directory))] = {
-                "source": str(directory.resolve() / trial.run_dir.relative_to(directory)),
+            relative = trial.run_dir.relative_to(directory)
+            _copy_trial(trial.run_dir, out / relative, digits)
+            note.setdefault("trials", {})[str(relative)] = {
+                "source": str(directory.resolve() / relative),
                 "archived": time.strftime("%Y-%m-%d %H:%M:%S"), "digits": digits}
             added.append(trial.label)
             seeds.append(trial.seed)

@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .sweep import SPEC_FILE, SweepError, SweepSpec, plan_trials
+from .sweep import SweepError, SweepSpec, plan_trials, read_spec
 
 __all__ = ["SettingResults", "bootstrap_ci", "bootstrap_difference", "load_sweep", "summarize_sweep",
            "summarize_sweeps"]
@@ -135,12 +135,7 @@ def _scalars(row: dict) -> dict[str, float]:
 def load_sweep(directory: str | os.PathLike) -> tuple[SweepSpec, list[SettingResults], list[str]]:
     """The sweep's spec, its settings' finished results, and the labels of unfinished trials."""
     directory = Path(directory)
-    try:
-        spec = SweepSpec.from_json(json.loads((directory / SPEC_FILE).read_text()))
-    except FileNotFoundError:
-        raise SweepError(f"{directory} is not a sweep directory (no {SPEC_FILE})") from None
-    except (json.JSONDecodeError, KeyError, TypeError) as err:
-        raise SweepError(f"{directory / SPEC_FILE} is not a sweep record ({err})") from None
+    spec = read_spec(directory)
     settings: dict[tuple, SettingResults] = {}
     missing = []
     for trial in plan_trials(spec, directory):

@@ -227,6 +227,18 @@ def plan_trials(spec: SweepSpec, out: str | os.PathLike) -> list[Trial]:
     return trials
 
 
+def read_spec(directory: str | os.PathLike) -> SweepSpec:
+    """The spec recorded in ``directory/sweep.json`` (a sweep or its archive); refused when there is none or it
+    cannot be read."""
+    directory = Path(directory)
+    try:
+        return SweepSpec.from_json(json.loads((directory / SPEC_FILE).read_text()))
+    except FileNotFoundError:
+        raise SweepError(f"{directory} is not a sweep directory (no {SPEC_FILE})") from None
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
+        raise SweepError(f"{directory / SPEC_FILE} is not a sweep record ({err})") from None
+
+
 def default_sweep_dir(spec: SweepSpec) -> Path:
     """``runs/sweeps/<recipe>-<hash of recipe, grid and trailing flags>``: the same command, the same directory."""
     digest = hashlib.sha1(json.dumps(spec.identity(), sort_keys=True).encode()).hexdigest()[:8]
