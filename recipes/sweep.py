@@ -18,9 +18,10 @@ Bad recipes, flags, values, directories or storage are refused before anything r
 the sweep is summarised as by ``summarize``; Ctrl-C stops the trials, says how many are unfinished and exits 130
 (no summary).
 
-``summarize``: ``summary.md`` (every final metric, and per-epoch metrics at ``--epochs``, as mean [95 %
-bootstrap CI] (n) per setting, differences from the first setting, per-skill means, and per seed when the
-recipe evaluates goals: live skills, the first epoch all reach, the last epoch's count), ``summary.csv``,
+``summarize``: ``summary.md`` (every final metric, the trials' wall time ``run_minutes`` among them, and
+per-epoch metrics at ``--epochs``, as mean [95 % bootstrap CI] (n) per setting, differences from the first
+setting, per-skill means, and per seed when the recipe evaluates goals: live skills, the first epoch all
+reach, the last epoch's count, its run time), ``summary.csv``,
 ``curves.png`` (per-epoch curves with CI bands) and ``skills.png`` (per-skill heat maps, mean over seeds) in
 the sweep directory; several directories are summarised side by side into ``--out``.
 

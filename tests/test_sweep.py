@@ -217,8 +217,8 @@ def test_ctrl_c_on_a_sweep_says_so_and_exits_non_zero(tmp_path, monkeypatch, cap
 
 
 def test_a_summary_lists_each_seed_s_skills_reaching_their_goals(tmp_path):
-    """Per seed: live skills (the evaluated ones), the first epoch all reach, the last epoch's count, and how
-    often the window fell short; a seed whose skills never all reach says so."""
+    """Per seed: live skills (the evaluated ones), the first epoch all reach, the last epoch's count, how
+    often the window fell short, and the trial's wall time; a seed whose skills never all reach says so."""
     spec = SweepSpec("edl_whole_maze", seeds=(0, 1), extra=("--epochs", "3"))
     (tmp_path / "s").mkdir()
     (tmp_path / "s" / "sweep.json").write_text(json.dumps(spec.to_json()))
@@ -229,10 +229,12 @@ def test_a_summary_lists_each_seed_s_skills_reaching_their_goals(tmp_path):
         trial.run_dir.mkdir(parents=True)
         (trial.run_dir / "metrics.json").write_text(json.dumps({"per_epoch": {
             "skills_reaching_goal": reaching, "skill_goal_success": success, "cell_coverage": [0.5, 0.6, 0.7]}}))
-        (trial.run_dir / DONE_FILE).write_text("{}")
+        done = {"seconds": 1500.0} if trial.seed == 0 else {}   # seed 1's record predates the wall time
+        (trial.run_dir / DONE_FILE).write_text(json.dumps(done))
     summary = summarize_sweep(tmp_path / "s", window=(2, 3)).read_text()
-    assert "| default | 0 | 3 | 2 | 3/3 | 0 (3) | 0.700 (0.600) |" in summary
-    assert "| default | 1 | 4 | never | 2/4 | 2 (1) | 0.700 (0.600) |" in summary
+    assert "| default | 0 | 3 | 2 | 3/3 | 0 (3) | 0.700 (0.600) | 25 |" in summary
+    assert "| default | 1 | 4 | never | 2/4 | 2 (1) | 0.700 (0.600) | — |" in summary
+    assert "| run_minutes | 25 [25, 25] (1) |" in summary
 
 
 def test_ctrl_c_on_a_command_running_sweeps_prints_the_sweep_s_line_once(capsys):

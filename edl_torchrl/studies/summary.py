@@ -2,8 +2,8 @@
 
 ``summarize_sweep(dir)`` reads each trial's ``metrics.json`` and writes
 
-* ``summary.md``: per setting, every final scalar (the recipe's ``evaluation``, else its last epoch)
-  and every per-epoch scalar at the requested ``epochs`` as ``mean [low, high] (n)``; then each
+* ``summary.md``: per setting, every final scalar (the recipe's ``evaluation``, else its last epoch, and
+  ``run_minutes``, the trial's wall time from ``trial_done.json``) and every per-epoch scalar at the requested ``epochs`` as ``mean [low, high] (n)``; then each
   setting's difference from the first setting with a bootstrap CI of the difference, marked where
   the CI excludes 0 (the difference is outside the seed noise); for settings that share seeds with their
   baseline, the same differences paired by seed (against the first setting of the same grid point when
@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .sweep import SweepError, SweepSpec, plan_trials, read_spec
+from .sweep import DONE_FILE, SweepError, SweepSpec, plan_trials, read_spec
 
 __all__ = ["SettingResults", "bootstrap_ci", "bootstrap_difference", "load_sweep", "summarize_sweep",
            "summarize_sweeps"]
@@ -40,6 +40,9 @@ __all__ = ["SettingResults", "bootstrap_ci", "bootstrap_difference", "load_sweep
 SKIPPED = ("epoch", "wall_time", "epoch_time", "train_time", "env_steps", "simulated_env_steps", "num_skills",
            "rollouts_per_skill", "num_steps", "mi_log_k", "states_epoch", "num_states", "learn_s_per_epoch",
            "maze_steps")
+#: The final scalar holding a trial's wall time (minutes, from ``trial_done.json``): what a run costs, to set
+#: beside another arm's. It depends on what else the machine ran at the time.
+RUN_MINUTES = "run_minutes"
 #: Curves drawn first when present (the rest follow up to ``max_curves``).
 PREFERRED_CURVES = ("task_success", "cell_coverage", "skills_outside_by_mean", "skills_reaching_goal", "eval_return", "entropy",
                     "final_spread", "sr_success", "disc_accuracy", "model_loss", "state_entropy")
@@ -132,6 +135,15 @@ def _scalars(row: dict) -> dict[str, float]:
             and not k.startswith("time_") and k not in SKIPPED}
 
 
+def _run_minutes(run_dir: Path) -> float | None:
+    """The trial's wall time in minutes, as the sweep recorded it in ``trial_done.json`` (None if absent)."""
+    try:
+        seconds = json.loads((run_dir / DONE_FILE).read_text()).get("seconds")
+    except (OSError, json.JSONDecodeError, AttributeError):
+        return None
+    return float(seconds) / 60 if isinstance(seconds, (int, float)) else None
+
+
 def load_sweep(directory: str | os.PathLike) -> tuple[SweepSpec, list[SettingResults], list[str]]:
     """The sweep's spec, its settings' finished results, and the labels of unfinished trials."""
     directory = Path(directory)
@@ -149,9 +161,12 @@ def load_sweep(directory: str | os.PathLike) -> tuple[SweepSpec, list[SettingRes
             missing.append(trial.label)
             continue
         per_epoch = metrics.get("per_epoch", {})
-        final = metrics.get("evaluation") or metrics.get("final") or {}
+        final = _scalars(metrics.get("evaluation") or metrics.get("final") or {})
+        minutes = _run_minutes(trial.run_dir)
+        if minutes is not None:
+            final[RUN_MINUTES] = minutes
         results.seeds.append(trial.seed)
-        results.finals.append(_scalars(final))
+        results.finals.append(final)
         results.curves.append({k: v for k, v in per_epoch.items() if isinstance(v, list)})
     return spec, list(settings.values()), missing
 
@@ -278,10 +293,12 @@ def _summary_lines(settings: list[SettingResults], epochs: Sequence[int], headin
     return lines, table
 
 
-def _per_seed_row(curve: dict[str, list], window: tuple[int, int] | None) -> list[str] | None:
+def _per_seed_row(curve: dict[str, list], window: tuple[int, int] | None, run_minutes: float | None = None
+                  ) -> list[str] | None:
     """One seed's row: its live skills, the first epoch all of them reached their goals, how many reach at
     its last epoch, and (with ``window``) in how many epochs of it fewer reached and the fewest; its coverage
-    at the last epoch and its lowest in the window. None when the recipe records no per-skill goal success."""
+    at the last epoch and its lowest in the window; the trial's wall time. None when the recipe records no
+    per-skill goal success."""
     reaching, per_skill, coverage = (curve.get(k) or [] for k in ("skills_reaching_goal", "skill_goal_success",
                                                                    "cell_coverage"))
     if not reaching or len(per_skill) != len(reaching) or not isinstance(per_skill[-1], list):
@@ -296,22 +313,25 @@ def _per_seed_row(curve: dict[str, list], window: tuple[int, int] | None) -> lis
     if coverage:
         row.append(f"{coverage[-1]:.3f}" + (f" ({min(coverage[window[0] - 1:window[1]]):.3f})"
                                             if window is not None and len(coverage) >= window[1] else ""))
+    else:
+        row.append("—")
+    row.append(f"{run_minutes:.0f}" if run_minutes is not None else "—")
     return row
 
 
 def _per_seed_lines(settings: list[SettingResults], window: tuple[int, int] | None) -> list[str]:
     """A table of every seed of every setting (:func:`_per_seed_row`), for recipes that evaluate goals."""
-    rows = [(s.label, seed, _per_seed_row(curve, window)) for s in settings for seed, curve in zip(s.seeds, s.curves)]
+    rows = [(s.label, seed, _per_seed_row(curve, window, final.get(RUN_MINUTES)))
+            for s in settings for seed, curve, final in zip(s.seeds, s.curves, s.finals)]
     rows = [r for r in rows if r[2] is not None]
     if not rows:
         return []
     span = f"epochs {window[0]}–{window[1]}" if window else ""
     head = ["setting", "seed", "live skills", "all first reach at epoch", "at the last epoch"]
     head += [f"{span} short of all (fewest)"] if window else []
-    head += [f"cell coverage at the last epoch{f' (lowest in {span})' if window else ''}"]
-    width = max(len(r[2]) for r in rows)
+    head += [f"cell coverage at the last epoch{f' (lowest in {span})' if window else ''}", "run time (min)"]
     return ["", "Per seed (of its live skills; a skill reaches when most of its rollouts end at its goal):", "",
-            "| " + " | ".join(head[:width + 2]) + " |", "|" + "---|" * (width + 2),
+            "| " + " | ".join(head) + " |", "|" + "---|" * len(head),
             *[f"| {label} | {seed} | " + " | ".join(row) + " |" for label, seed, row in rows]]
 
 
