@@ -15,7 +15,7 @@ from typing import NoReturn
 
 from edl_torchrl.stages.runner import lock_holder
 from edl_torchrl.studies.sweep import (DONE_FILE, SHOWN_METRICS, SPEC_FILE, SweepError, SweepSpec, final_scalars,
-                                       minutes, plan_trials)
+                                       minutes, plan_trials, trial_seconds)
 
 __all__ = ["SweepStatus", "TrialStatus", "render_status", "sweep_directories", "sweep_status", "trial_status"]
 
@@ -68,9 +68,8 @@ def trial_status(run_dir: str | Path, label: str | None = None) -> TrialStatus:
     run_dir = Path(run_dir)
     label = label or run_dir.name
     if (run_dir / DONE_FILE).exists():
-        done = _read(run_dir / DONE_FILE)
         scalars = final_scalars(run_dir)
-        return TrialStatus(label, "finished", seconds=done.get("seconds"),
+        return TrialStatus(label, "finished", seconds=trial_seconds(run_dir),
                            shown=tuple((k, scalars[k]) for k in SHOWN_METRICS if k in scalars))
     if not (run_dir / "config.json").exists():
         state = "running" if lock_holder(run_dir) else "not started"

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .sweep import DONE_FILE, SweepError, SweepSpec, plan_trials, read_spec
+from .sweep import SweepError, SweepSpec, plan_trials, read_spec, trial_seconds
 
 __all__ = ["SettingResults", "bootstrap_ci", "bootstrap_difference", "load_sweep", "summarize_sweep",
            "summarize_sweeps"]
@@ -136,15 +136,6 @@ def _scalars(row: dict) -> dict[str, float]:
             and not k.startswith("time_") and k not in SKIPPED}
 
 
-def _run_minutes(run_dir: Path) -> float | None:
-    """The trial's wall time in minutes, as the sweep recorded it in ``trial_done.json`` (None if absent)."""
-    try:
-        seconds = json.loads((run_dir / DONE_FILE).read_text()).get("seconds")
-    except (OSError, json.JSONDecodeError, AttributeError):
-        return None
-    return float(seconds) / 60 if isinstance(seconds, (int, float)) else None
-
-
 def load_sweep(directory: str | os.PathLike) -> tuple[SweepSpec, list[SettingResults], list[str]]:
     """The sweep's spec, its settings' finished results, and the labels of unfinished trials."""
     directory = Path(directory)
@@ -163,9 +154,9 @@ def load_sweep(directory: str | os.PathLike) -> tuple[SweepSpec, list[SettingRes
             continue
         per_epoch = metrics.get("per_epoch", {})
         final = _scalars(metrics.get("evaluation") or metrics.get("final") or {})
-        minutes = _run_minutes(trial.run_dir)
-        if minutes is not None:
-            final[RUN_MINUTES] = minutes
+        seconds = trial_seconds(trial.run_dir)
+        if seconds is not None:
+            final[RUN_MINUTES] = seconds / 60
         results.seeds.append(trial.seed)
         results.finals.append(final)
         results.curves.append({k: v for k, v in per_epoch.items() if isinstance(v, list)})

@@ -41,7 +41,7 @@ from edl_torchrl.studies.storage import Mirror, SweepStorage
 from edl_torchrl.utils.checkpoint import CHECKPOINT_FILE
 from edl_torchrl.utils.run import RefusedError, RunDir
 
-__all__ = ["SEED_PLACEHOLDER", "ClusterOptions", "SweepError", "SweepInterrupted", "SweepSpec", "Trial", "default_sweep_dir", "parse_grid", "plan_trials",
+__all__ = ["SEED_PLACEHOLDER", "ClusterOptions", "SweepError", "SweepInterrupted", "SweepSpec", "Trial", "default_sweep_dir", "parse_grid", "plan_trials", "trial_seconds",
            "run_sweep", "run_sweeps"]
 
 SPEC_FILE = "sweep.json"
@@ -111,6 +111,16 @@ class Trial:
     @property
     def finished(self) -> bool:
         return (self.run_dir / DONE_FILE).exists()
+
+
+def trial_seconds(run_dir: str | os.PathLike) -> float | None:
+    """A finished trial's wall time in seconds, as recorded in its ``trial_done.json`` (None when the file is
+    missing, unreadable or has no ``seconds``)."""
+    try:
+        seconds = json.loads((Path(run_dir) / DONE_FILE).read_text()).get("seconds")
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError, AttributeError):
+        return None
+    return float(seconds) if isinstance(seconds, (int, float)) else None
 
 
 def parse_grid(items: Sequence[str]) -> tuple[tuple[str, tuple[str, ...]], ...]:
