@@ -7,7 +7,7 @@ import pytest
 
 from edl_torchrl.studies import (SweepError, SweepSpec, bootstrap_ci, bootstrap_difference, parse_grid, plan_trials,
                                  run_sweep, summarize_sweep, summarize_sweeps, sweep_status)
-from edl_torchrl.studies.sweep import DONE_FILE
+from edl_torchrl.studies.sweep import DONE_FILE, TIME_FILE, run_trial_process, trial_seconds
 
 TINY_MI = ("--maze", "square", "--epochs", "2", "--updates-per-epoch", "2", "--batch-episodes", "8", "--eval-rollouts", "2")
 
@@ -93,6 +93,9 @@ def test_sweep_on_ray_resumes_and_summarises(tmp_path):
     assert trials[1].finished and checkpoint.stat().st_mtime_ns == checkpoint_stamp  # resumed after its last epoch
     log = (trials[1].run_dir / "trial.log").read_text()
     assert log.count("$ ") == 2  # ran twice: once in full, once resuming
+    done = json.loads((trials[1].run_dir / DONE_FILE).read_text())  # its time counts both runs
+    assert len(done["segments"]) == 2 and done["seconds"] == pytest.approx(sum(done["segments"]))
+    assert "segments" not in json.loads((trials[0].run_dir / DONE_FILE).read_text())
     summary = summarize_sweep(out, epochs=[1, 2]).read_text()
     assert "adam=original" in summary and "cell_coverage @ epoch 2" in summary and "(1)" in summary
     assert "Difference from `adam=original`" in summary
@@ -185,6 +188,28 @@ def test_a_window_tabulates_whether_a_result_held(tmp_path):
     assert "| cell_coverage mean over epochs 2–4 | 0.767 [0.633, 0.9] (2) |" in summary
     with pytest.raises(SweepError, match="FIRST LAST"):
         summarize_sweeps([tmp_path / "s"], tmp_path / "x", window=(3, 2))
+
+
+def test_a_stopped_trial_s_time_is_kept_and_added_to_its_resumed_run(tmp_path):
+    """``trial_time.json`` is rewritten while the recipe runs (what a killed run leaves) and at its end, so
+    a trial that failed or was stopped and then resumed reports the time of all its runs."""
+    script = tmp_path / "recipe.py"
+    script.write_text("import json, pathlib, sys, time\n"
+                      "run = pathlib.Path(sys.argv[2])\n"
+                      "time.sleep(0.6)\n"
+                      f"print('heartbeat', json.loads((run / {TIME_FILE!r}).read_text())['segments'])\n"
+                      "sys.exit(int(sys.argv[1]))\n")
+    run_dir = tmp_path / "trial"
+    with pytest.raises(RuntimeError, match="exited with code 3"):
+        run_trial_process(script, ["3", str(run_dir)], run_dir, heartbeat=0.1)
+    first = json.loads((run_dir / TIME_FILE).read_text())["segments"]
+    assert len(first) == 1 and first[0] >= 0.6 and not (run_dir / DONE_FILE).exists()
+    heartbeat = (run_dir / "trial.log").read_text().split("heartbeat [")[1].split("]")[0]
+    assert 0.0 < float(heartbeat) < first[0]  # written while the recipe still ran
+    total = run_trial_process(script, ["0", str(run_dir)], run_dir, heartbeat=0.1)
+    done = json.loads((run_dir / DONE_FILE).read_text())
+    assert done["segments"][0] == first[0] and done["segments"][1] >= 0.6
+    assert total == trial_seconds(run_dir) == pytest.approx(sum(done["segments"]))
 
 
 def test_ctrl_c_on_a_sweep_says_so_and_exits_non_zero(tmp_path, monkeypatch, capsys):

@@ -46,9 +46,9 @@ ADDED_SETTINGS: dict[tuple[str, str], Any] = {("EDLOptions", "discover"): "vqvae
 BUDGETS: dict[tuple[str, str], tuple[str, ...]] = {("LearnConfig", "epochs"): ("learn", "evaluate"),
                                                    ("MetraConfig", "epochs"): ("learn", "evaluate")}
 LOCK_FILE = "run.lock"
-#: Files a directory may hold before its first run: a sweep trial's log and done-marker
+#: Files a directory may hold before its first run: a sweep trial's log, done-marker and time record
 #: (``edl_torchrl.studies.sweep`` writes them around the recipe), and a lock left by a process that died.
-PRELUDE_FILES = ("trial.log", "trial_done.json", LOCK_FILE)
+PRELUDE_FILES = ("trial.log", "trial_done.json", "trial_time.json", LOCK_FILE)
 
 
 class RunMismatchError(RefusedError):

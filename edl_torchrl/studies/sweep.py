@@ -47,6 +47,10 @@ __all__ = ["SEED_PLACEHOLDER", "ClusterOptions", "SweepError", "SweepInterrupted
 SPEC_FILE = "sweep.json"
 DONE_FILE = "trial_done.json"
 LOG_FILE = "trial.log"
+#: A trial's time so far, one entry per run of its recipe (a stopped trial resumes with another): rewritten
+#: every ``TIME_HEARTBEAT`` seconds while the recipe runs, so a killed run's time is kept to within that.
+TIME_FILE = "trial_time.json"
+TIME_HEARTBEAT = 30.0
 #: In a flag value, replaced by each trial's seed (per-seed inputs, e.g. ``--smm-buffer runs/smm/seed_{seed}``).
 SEED_PLACEHOLDER = "{seed}"
 #: Flags the sweep sets itself on every trial.
@@ -114,8 +118,9 @@ class Trial:
 
 
 def trial_seconds(run_dir: str | os.PathLike) -> float | None:
-    """A finished trial's wall time in seconds, as recorded in its ``trial_done.json`` (None when the file is
-    missing, unreadable or has no ``seconds``)."""
+    """A finished trial's wall time in seconds, as recorded in its ``trial_done.json``: the sum over its
+    recipe's runs when it was stopped and resumed (None when the file is missing, unreadable or has no
+    ``seconds``)."""
     try:
         seconds = json.loads((Path(run_dir) / DONE_FILE).read_text()).get("seconds")
     except (OSError, json.JSONDecodeError, UnicodeDecodeError, AttributeError):
@@ -276,12 +281,15 @@ def check_directory(spec: SweepSpec, out: Path) -> SweepSpec:
 
 # ---------------------------------------------------------------------------------------------- running
 def run_trial_process(script: str | os.PathLike, argv: Sequence[str], run_dir: str | os.PathLike,
-                      cwd: str | os.PathLike | None = None, record: Mapping[str, Any] | None = None) -> float:
+                      cwd: str | os.PathLike | None = None, record: Mapping[str, Any] | None = None,
+                      heartbeat: float = TIME_HEARTBEAT) -> float:
     """Run one trial's recipe in a fresh single-threaded process, logging to ``run_dir/trial.log``;
-    write ``trial_done.json`` (with ``record``: where it ran) when it succeeds. Returns its wall time;
-    raises on failure."""
+    write ``trial_done.json`` (with ``record``: where it ran) when it succeeds. Returns the trial's wall
+    time: this run's plus that of the earlier, stopped runs it resumed (``trial_time.json``); raises on
+    failure."""
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
+    segments = [*_recorded_segments(run_dir), 0.0]
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
     start = time.time()
     with open(run_dir / LOG_FILE, "ab") as log:
@@ -291,7 +299,7 @@ def run_trial_process(script: str | os.PathLike, argv: Sequence[str], run_dir: s
         process = subprocess.Popen([sys.executable, str(script), *argv], stdout=log, stderr=subprocess.STDOUT,
                                    env=env, cwd=cwd, preexec_fn=_die_with_parent if sys.platform == "linux" else None)
         try:
-            code = process.wait()
+            code = _wait_recording_time(process, run_dir, segments, start, heartbeat)
         except BaseException:
             process.kill()
             raise
@@ -300,9 +308,34 @@ def run_trial_process(script: str | os.PathLike, argv: Sequence[str], run_dir: s
         tail = (run_dir / LOG_FILE).read_text(errors="replace").strip().splitlines()[-8:]
         raise RuntimeError(f"recipe exited with code {code} after {seconds:.0f} s; end of {run_dir / LOG_FILE}:\n"
                            + "\n".join(tail))
-    (run_dir / DONE_FILE).write_text(json.dumps({"seconds": seconds, "argv": list(argv), **(record or {}),
-                                                 "finished": time.strftime("%Y-%m-%d %H:%M:%S")}))
-    return seconds
+    resumed = {"segments": segments} if len(segments) > 1 else {}
+    (run_dir / DONE_FILE).write_text(json.dumps({"seconds": sum(segments), **resumed, "argv": list(argv),
+                                                 **(record or {}), "finished": time.strftime("%Y-%m-%d %H:%M:%S")}))
+    return sum(segments)
+
+
+def _wait_recording_time(process: subprocess.Popen, run_dir: Path, segments: list[float], start: float,
+                         heartbeat: float) -> int:
+    """Wait for ``process``, rewriting ``trial_time.json`` every ``heartbeat`` seconds and once at its end
+    (the last of ``segments`` is this run's time so far). Returns its exit code."""
+    while True:
+        try:
+            code = process.wait(timeout=heartbeat)
+        except subprocess.TimeoutExpired:
+            code = None
+        segments[-1] = time.time() - start
+        (run_dir / TIME_FILE).write_text(json.dumps({"segments": segments}))
+        if code is not None:
+            return code
+
+
+def _recorded_segments(run_dir: Path) -> list[float]:
+    """The times of the earlier runs of this trial's recipe (none for a fresh trial, or an unreadable file)."""
+    try:
+        segments = json.loads((run_dir / TIME_FILE).read_text()).get("segments", [])
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError, AttributeError):
+        return []
+    return [float(s) for s in segments if isinstance(s, (int, float))] if isinstance(segments, list) else []
 
 
 def _die_with_parent() -> None:
