@@ -8,14 +8,13 @@ fetched from a cluster's storage. ``python recipes/sweep.py status DIR`` prints 
 from __future__ import annotations
 
 import dataclasses
-import json
 from collections.abc import Sequence
 from pathlib import Path
 from typing import NoReturn
 
 from edl_torchrl.stages.runner import lock_holder
 from edl_torchrl.studies.sweep import (DONE_FILE, SHOWN_METRICS, SPEC_FILE, SweepError, SweepSpec, final_scalars,
-                                       minutes, plan_trials, trial_seconds)
+                                       minutes, plan_trials, read_json_quietly, trial_seconds)
 
 __all__ = ["SweepStatus", "TrialStatus", "render_status", "sweep_directories", "sweep_status", "trial_status"]
 
@@ -74,27 +73,21 @@ def trial_status(run_dir: str | Path, label: str | None = None) -> TrialStatus:
     if not (run_dir / "config.json").exists():
         state = "running" if lock_holder(run_dir) else "not started"
         return TrialStatus(label, state, stage="starting")
-    per_epoch = _read(run_dir / "metrics.json").get("per_epoch") or {}
+    per_epoch = read_json_quietly(run_dir / "metrics.json").get("per_epoch") or {}
     times = [t for t in per_epoch.get("epoch_time", []) if isinstance(t, (int, float))]
     recent = times[-RECENT_EPOCHS:]
     return TrialStatus(label, "running" if lock_holder(run_dir) else "stopped", stage=_stage(run_dir, bool(times)),
-                       epochs_done=len(per_epoch.get("epoch", [])), epochs=_epoch_budget(_read(run_dir / "config.json")),
+                       epochs_done=len(per_epoch.get("epoch", [])),
+                       epochs=_epoch_budget(read_json_quietly(run_dir / "config.json")),
                        seconds_per_epoch=sum(recent) / len(recent) if recent else None)
-
-
-def _read(path: Path) -> dict:
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError):
-        return {}
-    return data if isinstance(data, dict) else {}
 
 
 def _stage(run_dir: Path, learning: bool) -> str:
     """``learn`` once an epoch is recorded, else the stages done so far (``after discover``)."""
     if learning:
         return "learn"
-    done = [name for name, info in _read(run_dir / "stages.json").items() if isinstance(info, dict) and info.get("done")]
+    stages = read_json_quietly(run_dir / "stages.json")
+    done = [name for name, info in stages.items() if isinstance(info, dict) and info.get("done")]
     return f"after {done[-1]}" if done else "starting"
 
 
@@ -162,7 +155,7 @@ def sweep_status(directory: str | Path) -> SweepStatus:
     spec_file = directory / SPEC_FILE
     if not spec_file.exists():
         raise SweepError(f"{directory} is not a sweep directory (no {SPEC_FILE}); give the --out of a sweep")
-    spec = SweepSpec.from_json(_read(spec_file) or _refuse(spec_file))
+    spec = SweepSpec.from_json(read_json_quietly(spec_file) or _refuse(spec_file))
     trials = plan_trials(spec, directory)
     return SweepStatus(directory, spec.recipe,
                        tuple(trial_status(t.run_dir, str(t.run_dir.relative_to(directory))) for t in trials))

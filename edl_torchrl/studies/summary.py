@@ -6,8 +6,7 @@
   ``run_minutes``, the trial's wall time from ``trial_done.json``) and every per-epoch scalar at the
   requested ``epochs`` as ``mean [low, high] (n)``; then each setting's difference from the first setting
   with a bootstrap CI of the difference, marked where the CI excludes 0 (the difference is outside the seed
-  noise); for settings that share seeds with their
-  baseline, the same differences paired by seed (against the first setting of the same grid point when
+  noise); for settings that share seeds with their baseline, the same differences paired by seed (against the first setting of the same grid point when
   several sweeps are summarised, e.g. ``compiled: maze=tree`` against ``eager: maze=tree``); then, for
   per-skill per-epoch lists (``skill_outside_share``, ...), the mean over seeds per skill (meaningful when skill ids mean the
   same goal in every seed, e.g. fixed centroids);

@@ -121,11 +121,18 @@ def trial_seconds(run_dir: str | os.PathLike) -> float | None:
     """A finished trial's wall time in seconds, as recorded in its ``trial_done.json``: the sum over its
     recipe's runs when it was stopped and resumed (None when the file is missing, unreadable or has no
     ``seconds``)."""
-    try:
-        seconds = json.loads((Path(run_dir) / DONE_FILE).read_text()).get("seconds")
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError, AttributeError):
-        return None
+    seconds = read_json_quietly(Path(run_dir) / DONE_FILE).get("seconds")
     return float(seconds) if isinstance(seconds, (int, float)) else None
+
+
+def read_json_quietly(path: Path) -> dict:
+    """The JSON object in ``path``; ``{}`` when it is missing, unreadable or not an object (files that a
+    running or stopped trial may have left half-written, read for reports only)."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError):
+        return {}
+    return data if isinstance(data, dict) else {}
 
 
 def parse_grid(items: Sequence[str]) -> tuple[tuple[str, tuple[str, ...]], ...]:
@@ -303,10 +310,9 @@ def run_trial_process(script: str | os.PathLike, argv: Sequence[str], run_dir: s
         except BaseException:
             process.kill()
             raise
-    seconds = time.time() - start
     if code != 0:
         tail = (run_dir / LOG_FILE).read_text(errors="replace").strip().splitlines()[-8:]
-        raise RuntimeError(f"recipe exited with code {code} after {seconds:.0f} s; end of {run_dir / LOG_FILE}:\n"
+        raise RuntimeError(f"recipe exited with code {code} after {segments[-1]:.0f} s; end of {run_dir / LOG_FILE}:\n"
                            + "\n".join(tail))
     resumed = {"segments": segments} if len(segments) > 1 else {}
     (run_dir / DONE_FILE).write_text(json.dumps({"seconds": sum(segments), **resumed, "argv": list(argv),
@@ -331,10 +337,7 @@ def _wait_recording_time(process: subprocess.Popen, run_dir: Path, segments: lis
 
 def _recorded_segments(run_dir: Path) -> list[float]:
     """The times of the earlier runs of this trial's recipe (none for a fresh trial, or an unreadable file)."""
-    try:
-        segments = json.loads((run_dir / TIME_FILE).read_text()).get("segments", [])
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError, AttributeError):
-        return []
+    segments = read_json_quietly(run_dir / TIME_FILE).get("segments")
     return [float(s) for s in segments if isinstance(s, (int, float))] if isinstance(segments, list) else []
 
 
